@@ -1,0 +1,381 @@
+"""Configuration: TOML file -> validated, typed dataclasses in SI units.
+
+Every key is required; an unknown key, a missing key, a wrong type or an
+unphysical value raises :class:`ConfigError` whose message names the key, the
+value and what is allowed. ``--set section.key=value`` overrides are parsed as
+TOML values and validated exactly like the file.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown, mistyped or out of its allowed range."""
+
+
+def _num(lo=None, hi=None, lo_open=False, hi_open=False, unit="", integer=False, length=None):
+    """Field metadata: a number (or a list of `length` numbers) in [lo, hi] (open where asked)."""
+    return field(metadata=dict(kind="int" if integer else "float", lo=lo, hi=hi, lo_open=lo_open,
+                               hi_open=hi_open, unit=unit, length=length))
+
+
+def _choice(*choices):
+    return field(metadata=dict(kind="choice", choices=choices))
+
+
+def _bool():
+    return field(metadata=dict(kind="bool"))
+
+
+def _range_text(m) -> str:
+    lo, hi = m["lo"], m["hi"]
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if m['lo_open'] else '>='} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<' if m['hi_open'] else '<='} {hi:g}")
+    text = " and ".join(parts) if parts else "any finite value"
+    return text + (f" ({m['unit']})" if m["unit"] else "")
+
+
+@dataclass(frozen=True)
+class Material:
+    """Lattice constants, ordered (+, -, 90)."""
+    P_R: tuple = _num(-10.0, 10.0, unit="C/m^2", length=3)
+    eps_R: tuple = _num(-1e-1, 1e-1, length=3)
+    d: tuple = _num(-1e-8, 1e-8, unit="m/V", length=3)
+    chi_sigma: float = _num(0.0, 1e-3, lo_open=True, unit="F/m")
+    s_E: float = _num(0.0, 1e-8, lo_open=True, unit="m^2/N")
+    sigma0: float = _num(-1e10, 0.0, unit="Pa")
+    gamma: float = _num(0.0, 1.0, lo_open=True, unit="m^3/J")
+    tau: float = _num(0.0, 1e6, lo_open=True, unit="s")
+
+
+@dataclass(frozen=True)
+class Densities:
+    """Lognormal mixture for the coercive force Fc, normal mixture for the interaction field E_I."""
+    Fc_median: float = _num(0.0, 1e9, lo_open=True, unit="J/m^3")
+    sigma_c: float = _num(0.0, 5.0, lo_open=True)
+    sigma_I: float = _num(0.0, 1e9, lo_open=True, unit="V/m")
+    Fc_scales: tuple = _num(0.0, 10.0, lo_open=True)
+    Fc_weights: tuple = _num(0.0, None, lo_open=True)
+    EI_scales: tuple = _num(0.0, 10.0, lo_open=True)
+    EI_weights: tuple = _num(0.0, None, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Quadrature:
+    """Composite Gauss-Legendre on Fc in (0, median*exp(k*sigma_c)], E_I in [-k*sigma_I, k*sigma_I]."""
+    rule: str = _choice("gauss-legendre")
+    points_per_panel: int = _num(1, 16, integer=True)
+    n_Fc: int = _num(1, 512, integer=True)
+    n_EI: int = _num(1, 512, integer=True)
+    Fc_max_sigmas: float = _num(0.5, 10.0)
+    EI_max_sigmas: float = _num(0.5, 10.0)
+
+
+@dataclass(frozen=True)
+class Actuator:
+    area: float = _num(0.0, 1.0, lo_open=True, unit="m^2")
+    length: float = _num(0.0, 10.0, lo_open=True, unit="m")
+    stiffness: float = _num(0.0, 1e12, unit="N/m")
+    damping: float = _num(0.0, 1e12, lo_open=True, unit="N s/m")
+
+
+@dataclass(frozen=True)
+class Dac:
+    bits: int = _num(1, 16, integer=True)
+    field_min: float = _num(-1e9, 1e9, unit="V/m")
+    field_max: float = _num(-1e9, 1e9, unit="V/m")
+
+
+@dataclass(frozen=True)
+class Inverse:
+    """Bisection inverse; the inverse model is the plant with relative errors on three density parameters."""
+    search_min: float = _num(-1e9, 1e9, unit="V/m")
+    search_max: float = _num(-1e9, 1e9, unit="V/m")
+    tolerance: float = _num(0.0, 1e-2)
+    Fc_median_error: float = _num(-0.9, 9.0)
+    sigma_c_error: float = _num(-0.9, 9.0)
+    sigma_I_error: float = _num(-0.9, 9.0)
+
+
+@dataclass(frozen=True)
+class Controller:
+    """law 'paper' is (21); 'discrete' is the sampled-data sliding mode with disturbance estimation."""
+    law: str = _choice("paper", "discrete")
+    lam: float = _num(0.0, 1e6, lo_open=True, unit="1/s")
+    eta: float = _num(0.0, 1e6, lo_open=True, unit="1/s")
+    e_max: float = _num(0.0, 1e6, unit="1/s")
+    disturbance_gain: float = _num(0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Simulation:
+    h: float = _num(0.0, 1.0, lo_open=True, unit="s")
+    steps: int = _num(1, 10_000_000, integer=True)
+    control_period: int = _num(1, 100_000, integer=True)
+    scheme: str = _choice("paper", "sampled")
+    settle_time: float = _num(0.0, None, unit="s")
+    fixed_point_max_iter: int = _num(1, 10_000, integer=True)
+    fixed_point_tol: float = _num(0.0, 1e-3)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """eps_d(t) = offset + amplitude * sin(2 pi frequency t)."""
+    offset: float = _num(-1e-1, 1e-1)
+    amplitude: float = _num(0.0, 1e-1)
+    frequency: float = _num(0.0, 1e6, unit="Hz")
+
+
+@dataclass(frozen=True)
+class Initial:
+    """'virgin': x+ = 1 where E_I > 0, x- = 1 where E_I < 0 (half each at E_I = 0), x90 = 0."""
+    state: str = _choice("virgin")
+
+
+@dataclass(frozen=True)
+class Poling:
+    """Preconditioning before t = 0, plant and inverse model alike: E = peak/2 (1 - cos 2 pi f t)."""
+    enabled: bool = _bool()
+    peak_field: float = _num(0.0, 1e9, unit="V/m")
+    frequency: float = _num(0.0, 1e6, lo_open=True, unit="Hz")
+    cycles: int = _num(1, 1000, integer=True)
+
+
+@dataclass(frozen=True)
+class Config:
+    material: Material
+    densities: Densities
+    quadrature: Quadrature
+    actuator: Actuator
+    dac: Dac
+    inverse: Inverse
+    controller: Controller
+    simulation: Simulation
+    reference: Reference
+    initial: Initial
+    poling: Poling
+
+    # --- derived quantities -------------------------------------------------
+    @property
+    def a(self) -> float:
+        """Actuator pole a = -(A + s^E L k) / (s^E L c)  [1/s]."""
+        act, s = self.actuator, self.material.s_E
+        return -(act.area + s * act.length * act.stiffness) / (s * act.length * act.damping)
+
+    @property
+    def b(self) -> float:
+        """Actuator input gain b = A / (s^E L c)  [1/s]."""
+        act, s = self.actuator, self.material.s_E
+        return act.area / (s * act.length * act.damping)
+
+    @property
+    def dac_levels(self) -> int:
+        return 2 ** self.dac.bits + 1
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of every validated value (hex, 64 chars)."""
+        return hashlib.sha256(json.dumps(to_dict(self), sort_keys=True).encode()).hexdigest()
+
+    def replace(self, **sections) -> "Config":
+        """A copy with whole sections replaced, checked again."""
+        cfg = dataclasses.replace(self, **sections)
+        _cross_checks(cfg)
+        return cfg
+
+
+_SECTION_TYPES = {
+    "material": Material, "densities": Densities, "quadrature": Quadrature, "actuator": Actuator,
+    "dac": Dac, "inverse": Inverse, "controller": Controller, "simulation": Simulation,
+    "reference": Reference, "initial": Initial, "poling": Poling,
+}
+
+
+def _check_value(key: str, value: Any, m: dict) -> Any:
+    kind = m["kind"]
+    if kind == "choice":
+        if not isinstance(value, str) or value not in m["choices"]:
+            raise ConfigError(f"{key} = {value!r}: must be one of {', '.join(map(repr, m['choices']))}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: must be true or false")
+        return value
+    if m.get("length") is not None or isinstance(value, list):
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"{key} = {value!r}: must be a non-empty list of numbers")
+        if m.get("length") is not None and len(value) != m["length"]:
+            raise ConfigError(f"{key} = {value!r}: must be a list of {m['length']} numbers")
+        return tuple(_check_scalar(f"{key}[{i}]", v, m) for i, v in enumerate(value))
+    return _check_scalar(key, value, m)
+
+
+def _check_scalar(key: str, value: Any, m: dict):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{key} = {value!r}: must be {'an integer' if m['kind'] == 'int' else 'a number'}, "
+                          f"{_range_text(m)}")
+    if m["kind"] == "int":
+        if not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}: must be an integer, {_range_text(m)}")
+    else:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} = {value!r}: must be finite, {_range_text(m)}")
+    lo, hi = m["lo"], m["hi"]
+    bad = (lo is not None and (value < lo or (m["lo_open"] and value == lo))) or \
+          (hi is not None and (value > hi or (m["hi_open"] and value == hi)))
+    if bad:
+        raise ConfigError(f"{key} = {value!r}: must be {_range_text(m)}")
+    return value
+
+
+def _build_section(name: str, cls, raw: Any):
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{name} = {raw!r}: must be a table [{name}]")
+    known = {f.name: f for f in fields(cls)}
+    for key in raw:
+        if key not in known:
+            raise ConfigError(f"{name}.{key}: unknown key; allowed: {', '.join(known)}")
+    values = {}
+    for key, f in known.items():
+        if key not in raw:
+            raise ConfigError(f"{name}.{key}: missing; {_describe(f.metadata)}")
+        values[key] = _check_value(f"{name}.{key}", raw[key], f.metadata)
+    return cls(**values)
+
+
+def _describe(m: dict) -> str:
+    if m["kind"] == "choice":
+        return "one of " + ", ".join(map(repr, m["choices"]))
+    if m["kind"] == "bool":
+        return "true or false"
+    prefix = f"a list of {m['length']} numbers each " if m.get("length") else ""
+    return prefix + _range_text(m)
+
+
+def _cross_checks(cfg: Config) -> None:
+    d = cfg.densities
+    for name in ("Fc", "EI"):
+        scales, weights = getattr(d, f"{name}_scales"), getattr(d, f"{name}_weights")
+        if len(scales) != len(weights):
+            raise ConfigError(f"densities.{name}_weights = {list(weights)!r}: must have as many entries "
+                              f"as densities.{name}_scales ({len(scales)})")
+    q = cfg.quadrature
+    for key in ("n_Fc", "n_EI"):
+        n = getattr(q, key)
+        if n % q.points_per_panel:
+            raise ConfigError(f"quadrature.{key} = {n}: must be a multiple of quadrature.points_per_panel "
+                              f"({q.points_per_panel})")
+    dac = cfg.dac
+    if not dac.field_max > dac.field_min:
+        raise ConfigError(f"dac.field_max = {dac.field_max!r}: must be > dac.field_min ({dac.field_min!r})")
+    inv = cfg.inverse
+    for key in ("search_min", "search_max"):
+        v = getattr(inv, key)
+        if not dac.field_min <= v <= dac.field_max:
+            raise ConfigError(f"inverse.{key} = {v!r}: must lie in the DAC range "
+                              f"[{dac.field_min:g}, {dac.field_max:g}] V/m")
+    if not inv.search_max > inv.search_min:
+        raise ConfigError(f"inverse.search_max = {inv.search_max!r}: must be > inverse.search_min "
+                          f"({inv.search_min!r})")
+    if not dac_code_range(cfg)[1] > dac_code_range(cfg)[0]:
+        raise ConfigError(f"inverse.search_max = {inv.search_max!r}: the search range must hold at least "
+                          f"two DAC levels at dac.bits = {dac.bits}")
+    sim = cfg.simulation
+    if sim.steps % sim.control_period:
+        raise ConfigError(f"simulation.steps = {sim.steps}: must be a multiple of simulation.control_period "
+                          f"({sim.control_period})")
+    if cfg.reference.offset - cfg.reference.amplitude <= 0:
+        raise ConfigError(f"reference.amplitude = {cfg.reference.amplitude!r}: must be < reference.offset "
+                          f"({cfg.reference.offset!r}) so that the reference strain stays positive "
+                          f"(relative error is |eps - eps_d| / |eps_d|)")
+
+
+def dac_field(cfg: Config, code):
+    """Field of DAC code(s) 0..2^m: uniform on [field_min, field_max]  [V/m]."""
+    n = 2 ** cfg.dac.bits
+    return cfg.dac.field_min + (cfg.dac.field_max - cfg.dac.field_min) * (code / n)
+
+
+def dac_code_range(cfg: Config) -> tuple[int, int]:
+    """DAC codes inside the inverse's search range (inclusive)."""
+    n = 2 ** cfg.dac.bits
+    span = cfg.dac.field_max - cfg.dac.field_min
+    lo = math.ceil((cfg.inverse.search_min - cfg.dac.field_min) / span * n - 1e-9)
+    hi = math.floor((cfg.inverse.search_max - cfg.dac.field_min) / span * n + 1e-9)
+    return lo, hi
+
+
+def to_dict(cfg: Config) -> dict:
+    """Plain nested dict (lists for tuples), the TOML shape."""
+    out = {}
+    for name in _SECTION_TYPES:
+        sec = getattr(cfg, name)
+        out[name] = {f.name: list(v) if isinstance(v := getattr(sec, f.name), tuple) else v
+                     for f in fields(sec)}
+    return out
+
+
+def from_dict(raw: dict) -> Config:
+    if not isinstance(raw, dict):
+        raise ConfigError("config: must be a TOML document of tables")
+    for key in raw:
+        if key not in _SECTION_TYPES:
+            raise ConfigError(f"{key}: unknown section; allowed: {', '.join(_SECTION_TYPES)}")
+    sections = {}
+    for name, cls in _SECTION_TYPES.items():
+        if name not in raw:
+            raise ConfigError(f"[{name}]: missing section")
+        sections[name] = _build_section(name, cls, raw[name])
+    cfg = Config(**sections)
+    _cross_checks(cfg)
+    return cfg
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'section.key=value' -> (['section', 'key'], value), value parsed as TOML."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: must be section.key=value")
+    path, value_text = text.split("=", 1)
+    parts = path.strip().split(".")
+    if len(parts) != 2 or not all(parts):
+        raise ConfigError(f"--set {text!r}: the key must be section.key")
+    try:
+        value = tomllib.loads(f"v = {value_text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = value_text.strip()  # a bare word is a string, e.g. law=discrete
+    return parts, value
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    raw = json.loads(json.dumps(raw))  # deep copy of plain data
+    for text in overrides or []:
+        (section, key), value = parse_override(text)
+        if section not in _SECTION_TYPES:
+            raise ConfigError(f"--set {text!r}: unknown section {section!r}; allowed: {', '.join(_SECTION_TYPES)}")
+        if key not in {f.name for f in fields(_SECTION_TYPES[section])}:
+            raise ConfigError(f"--set {text!r}: unknown key {section}.{key}")
+        raw.setdefault(section, {})[key] = value
+    return raw
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Read, override and validate a TOML config."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"--config {path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    return from_dict(apply_overrides(raw, overrides or []))

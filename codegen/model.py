@@ -1,0 +1,158 @@
+"""Homogenized energy model with 90-degree switching (paper eqs. 1-8) and the actuator (11).
+
+Phase fractions are stepped by implicit Euler on the linear system (1) with
+the field held over the step. Implicit Euler is chosen because (I - hQ) of a
+rate (generator) matrix Q is an M-matrix whose inverse is non-negative with
+unit column sums: every step keeps the fractions in [0, 1] with x+ + x- + x90 = 1
+for any step size, costs one 2x2 solve (no matrix exponential), and it is the
+scheme the known answer of the specification was computed with. With the field
+constant, n substeps are the same affine map applied n times.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Config, Densities, Material, Poling
+from .quadrature import Nodes, build_nodes
+
+# Orientation pairs whose rates enter (1): (from, to) with indices + = 0, - = 1, 90 = 2.
+RATE_PAIRS = ((0, 2), (2, 0), (1, 2), (2, 1))
+
+
+@dataclass(frozen=True)
+class PhaseFractions:
+    """Per-node fractions of +, - oriented dipoles; x90 = 1 - x+ - x-."""
+    x_plus: np.ndarray
+    x_minus: np.ndarray
+
+    @property
+    def x_90(self) -> np.ndarray:
+        return 1.0 - self.x_plus - self.x_minus
+
+
+def switching_force_coefficients(mat: Material) -> tuple[np.ndarray, np.ndarray]:
+    """F_ab(E) = slope * E + offset for each pair of RATE_PAIRS at the prestress (eq. 4)  [J/m^3]."""
+    slope, offset = [], []
+    for a, b in RATE_PAIRS:
+        slope.append(-(mat.d[a] - mat.d[b]) * mat.sigma0 - (mat.P_R[a] - mat.P_R[b]))
+        offset.append(-(mat.eps_R[a] - mat.eps_R[b]) * mat.sigma0)
+    return np.array(slope), np.array(offset)
+
+
+def activation_energy(F, Fc):
+    """Delta G (eq. 3): (1 - F/Fc)^2 Fc/4 for |F| <= Fc, Fc below -Fc, 0 above Fc  [J/m^3]."""
+    F = np.asarray(F, dtype=float)
+    ratio = np.clip(F / Fc, -1.0, 1.0)
+    return (1.0 - ratio) ** 2 * Fc * 0.25
+
+
+class HemModel:
+    """The material model on a fixed quadrature: rates, phase-fraction steps and eps_mat."""
+
+    def __init__(self, mat: Material, nodes: Nodes):
+        self.material = mat
+        self.nodes = nodes
+        self.force_slope, self.force_offset = switching_force_coefficients(mat)
+
+    # --- rates -------------------------------------------------------------
+    def rates(self, E: float) -> np.ndarray:
+        """Transition rates p_ab (eq. 2) for RATE_PAIRS at every node, shape (4, n)  [1/s]."""
+        E_eff = E + self.nodes.E_I
+        F = self.force_slope[:, None] * E_eff[None, :] + self.force_offset[:, None]
+        dG = activation_energy(F, self.nodes.Fc[None, :])
+        return np.exp(-self.material.gamma * dG) / self.material.tau
+
+    # --- phase fractions -----------------------------------------------------
+    def step_map(self, E: float, h: float):
+        """Affine map (M, c) of one implicit Euler step of (1) with field E: x_new = M x + c."""
+        p_p90, p_90p, p_m90, p_90m = self.rates(E)
+        a11 = 1.0 + h * (p_90p + p_p90)
+        a12 = h * p_90p
+        a21 = h * p_90m
+        a22 = 1.0 + h * (p_90m + p_m90)
+        r1 = h * p_90p
+        r2 = h * p_90m
+        inv_det = 1.0 / (a11 * a22 - a12 * a21)
+        m11, m12, m21, m22 = a22 * inv_det, -a12 * inv_det, -a21 * inv_det, a11 * inv_det
+        return (m11, m12, m21, m22), (m11 * r1 + m12 * r2, m21 * r1 + m22 * r2)
+
+    def step(self, state: PhaseFractions, E: float, h: float, substeps: int = 1) -> PhaseFractions:
+        """`substeps` implicit Euler steps of size h with the field held at E."""
+        (m11, m12, m21, m22), (c1, c2) = self.step_map(E, h)
+        xp, xm = state.x_plus, state.x_minus
+        for _ in range(substeps):
+            xp, xm = m11 * xp + m12 * xm + c1, m21 * xp + m22 * xm + c2
+        return PhaseFractions(xp, xm)
+
+    # --- macroscopic strain --------------------------------------------------
+    def strain(self, state: PhaseFractions, E: float) -> float:
+        """eps_mat(E) = s^E sigma0 + d(E) E + eps_irr(E) (eqs. 5, 7, 8)."""
+        mat, w = self.material, self.nodes.weight
+        xp, xm = state.x_plus, state.x_minus
+        x90 = 1.0 - xp - xm
+        d_bar = mat.d[0] * xp + mat.d[1] * xm + mat.d[2] * x90
+        eps_bar = mat.eps_R[0] * xp + mat.eps_R[1] * xm + mat.eps_R[2] * x90
+        return float(mat.s_E * mat.sigma0 + E * np.dot(w, d_bar) + np.dot(w, eps_bar))
+
+    def initial_state(self, kind: str = "virgin") -> PhaseFractions:
+        """Virgin state: x+ = 1 where E_I > 0, x- = 1 where E_I < 0, half each at E_I = 0."""
+        if kind != "virgin":
+            raise ValueError(f"unknown initial state {kind!r}")
+        E_I = self.nodes.E_I
+        xp = np.where(E_I > 0, 1.0, np.where(E_I < 0, 0.0, 0.5))
+        return PhaseFractions(xp, 1.0 - xp)
+
+    def forward(self, fields, h: float, state: PhaseFractions) -> tuple[np.ndarray, PhaseFractions]:
+        """eps_mat after each step of a field sequence (one implicit Euler step per value)."""
+        out = np.empty(len(fields))
+        for k, E in enumerate(fields):
+            state = self.step(state, float(E), h)
+            out[k] = self.strain(state, float(E))
+        return out, state
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Lumped actuator (11): d eps/dt = a eps + b eps_mat(E)."""
+    a: float
+    b: float
+
+    def step(self, eps: float, eps_mat: float, h: float) -> float:
+        """Implicit Euler (23) with eps_mat at the new time."""
+        return (eps + h * self.b * eps_mat) / (1.0 - h * self.a)
+
+
+def perturbed_densities(cfg: Config) -> Densities:
+    """The inverse model's densities: median Fc, sigma_c and sigma_I scaled by (1 + error)."""
+    d, inv = cfg.densities, cfg.inverse
+    return dataclasses.replace(d, Fc_median=d.Fc_median * (1 + inv.Fc_median_error),
+                               sigma_c=d.sigma_c * (1 + inv.sigma_c_error),
+                               sigma_I=d.sigma_I * (1 + inv.sigma_I_error))
+
+
+def plant_model(cfg: Config, n_Fc: int | None = None, n_EI: int | None = None) -> HemModel:
+    return HemModel(cfg.material, build_nodes(cfg.densities, cfg.quadrature, n_Fc, n_EI))
+
+
+def inverse_model(cfg: Config, n_Fc: int | None = None, n_EI: int | None = None) -> HemModel:
+    return HemModel(cfg.material, build_nodes(perturbed_densities(cfg), cfg.quadrature, n_Fc, n_EI))
+
+
+def poling_field(poling: Poling, h: float) -> np.ndarray:
+    """Preconditioning field E = peak/2 (1 - cos 2 pi f t), t = h .. cycles/f; empty when disabled."""
+    if not poling.enabled:
+        return np.zeros(0)
+    steps = int(round(poling.cycles / poling.frequency / h))
+    t = h * np.arange(1, steps + 1)
+    return 0.5 * poling.peak_field * (1.0 - np.cos(2 * math.pi * poling.frequency * t))
+
+
+def prepared_state(model: HemModel, cfg: Config) -> PhaseFractions:
+    """The configured initial state, preconditioned by the poling run when enabled."""
+    state = model.initial_state(cfg.initial.state)
+    _, state = model.forward(poling_field(cfg.poling, cfg.simulation.h), cfg.simulation.h, state)
+    return state

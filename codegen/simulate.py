@@ -1,0 +1,139 @@
+"""Closed-loop runs: the plant (numpy reference) against any controller, in two schemes.
+
+* ``paper``: implicit Euler (23) on the actuator; at a control update the new
+  field depends on eps_{k+1}, found by fixed-point iteration from eps_k. The
+  iteration is capped; when the cap is hit the iterate with the smallest
+  residual |g(eps_j) - eps_j| is kept and counted.
+* ``sampled``: the causal loop a target runs: measure eps at t_k, compute the
+  law and the inverse, hold the field for the control period.
+
+The controller is anything with ``update(Measurement, commit) -> Response``:
+the numpy :class:`ReferenceController`, or firmware reached through a
+transport; the loop is the same for all of them.
+"""
+from __future__ import annotations
+
+import math
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+from .config import Config
+from .control import Measurement, Response
+from .model import Actuator, HemModel, plant_model, prepared_state
+
+LOG_COLUMNS = ("t", "eps_ref", "eps", "E", "dac_code", "u", "inv_err", "s")
+
+
+class Controller(Protocol):
+    engine: str
+
+    def update(self, m: Measurement, commit: bool = True) -> Response: ...
+
+
+def reference_strain(cfg: Config, t: float) -> tuple[float, float]:
+    """eps_d(t) and its time derivative."""
+    r = cfg.reference
+    w = 2 * math.pi * r.frequency
+    return r.offset + r.amplitude * math.sin(w * t), r.amplitude * w * math.cos(w * t)
+
+
+class Plant:
+    """The 'true' actuator: converged HEM + lumped dynamics, stepped one h at a time."""
+
+    def __init__(self, cfg: Config, model: HemModel | None = None):
+        self.model = model if model is not None else plant_model(cfg)
+        self.actuator = Actuator(cfg.a, cfg.b)
+        self.h = cfg.simulation.h
+        self.state = prepared_state(self.model, cfg)
+        self.eps = reference_strain(cfg, 0.0)[0]   # eps(0) = eps_d(0)
+
+    def peek(self, E: float):
+        """(eps, eps_mat, phase fractions) one step ahead with field E, without advancing."""
+        new = self.model.step(self.state, E, self.h)
+        eps_mat = self.model.strain(new, E)
+        return self.actuator.step(self.eps, eps_mat, self.h), eps_mat, new
+
+    def advance(self, E: float) -> tuple[float, float]:
+        self.eps, eps_mat, self.state = self.peek(E)
+        return self.eps, eps_mat
+
+
+@dataclass
+class RunStats:
+    control_updates: int = 0
+    fixed_point_iterations: int = 0
+    fixed_point_cap_hits: int = 0
+    fixed_point_cycles: int = 0
+    fixed_point_max_residual_kept: float = 0.0
+    inverse_evaluations: int = 0
+    update_cost: list = field(default_factory=list)
+
+
+def run(cfg: Config, controller: Controller, on_row: Callable[[dict], None],
+        scheme: str | None = None, plant: Plant | None = None,
+        progress: Callable[[int, int], None] | None = None) -> RunStats:
+    """Run the closed loop for cfg.simulation.steps plant steps; `on_row` gets each logged row."""
+    scheme = scheme or cfg.simulation.scheme
+    if scheme not in ("paper", "sampled"):
+        raise ValueError(f"scheme {scheme!r}: must be 'paper' or 'sampled'")
+    sim = cfg.simulation
+    plant = plant or Plant(cfg)
+    stats = RunStats()
+    resp: Response | None = None
+    for k in range(sim.steps):
+        t_next = (k + 1) * sim.h
+        if k % sim.control_period == 0:
+            if scheme == "sampled":
+                t_k = k * sim.h
+                resp = controller.update(Measurement(t_k, plant.eps, *reference_strain(cfg, t_k)))
+            else:
+                resp = _implicit_update(cfg, controller, plant, t_next, stats)
+            stats.control_updates += 1
+            stats.inverse_evaluations += resp.evaluations
+            stats.update_cost.append(resp.cost)
+        eps, eps_mat = plant.advance(resp.field)
+        on_row(dict(t=t_next, eps_ref=reference_strain(cfg, t_next)[0], eps=eps, E=resp.field,
+                    dac_code=resp.code, u=resp.u, inv_err=eps_mat - resp.u, s=resp.s))
+        if progress:
+            progress(k + 1, sim.steps)
+    return stats
+
+
+def _implicit_update(cfg: Config, controller: Controller, plant: Plant, t_next: float,
+                     stats: RunStats) -> Response:
+    """Fixed-point iteration on eps_{k+1} = g(eps_{k+1}) of (23), then commit the kept iterate.
+
+    g depends on eps only through the field the controller picks, so once a field
+    repeats the iterates repeat: the iteration has entered a cycle (the sign(s)
+    term and the quantised field alternate). It stops there and keeps the cycle
+    member with the smallest residual |g(eps_j) - eps_j|; the iterates before the
+    cycle are a transient from eps_k and are not kept (keeping them would hold
+    the field back). At the cap the smallest residual of all iterates is kept.
+    """
+    sim = cfg.simulation
+    ref = reference_strain(cfg, t_next)
+    eps_j = plant.eps
+    iterates = []                      # (residual, eps_j) per iterate
+    first_seen = {}                    # field -> index of the iterate that picked it
+    kept = None
+    for j in range(sim.fixed_point_max_iter):
+        stats.fixed_point_iterations += 1
+        trial = controller.update(Measurement(t_next, eps_j, *ref), commit=False)
+        eps_next = plant.peek(trial.field)[0]
+        iterates.append((abs(eps_next - eps_j), eps_j))
+        if iterates[-1][0] <= sim.fixed_point_tol:
+            kept = iterates[-1]
+            break
+        if trial.field in first_seen:
+            stats.fixed_point_cycles += 1
+            kept = min(iterates[first_seen[trial.field] + 1:], key=lambda it: it[0])
+            break
+        first_seen[trial.field] = j
+        eps_j = eps_next
+    else:
+        stats.fixed_point_cap_hits += 1
+        kept = min(iterates, key=lambda it: it[0])
+    if kept[0] > sim.fixed_point_tol:
+        stats.fixed_point_max_residual_kept = max(stats.fixed_point_max_residual_kept, kept[0])
+    return controller.update(Measurement(t_next, kept[1], *ref), commit=True)

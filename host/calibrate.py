@@ -1,0 +1,39 @@
+"""e_max calibration, the paper's procedure automated.
+
+Run with a guess of e_max, measure b * max|e| over the whole run, and run again
+with that value (plus a margin) until the measured bound is under the e_max the
+run used. Every iteration is reported.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+from codegen.config import Config
+from codegen.simulate import Controller
+
+from .run import run_to_dir
+
+
+def calibrate_e_max(cfg: Config, make_controller: Callable[[Config], Controller], out_dir: Path,
+                    scheme: str | None = None, margin: float = 0.02, max_iter: int = 10,
+                    start: float | None = None, report: Callable[[str], None] = print) -> dict:
+    e_max = cfg.controller.e_max if start is None else start
+    iterations = []
+    for i in range(1, max_iter + 1):
+        trial = cfg.replace(controller=dataclasses.replace(cfg.controller, e_max=e_max))
+        metrics = run_to_dir(trial, make_controller(trial), out_dir, scheme, figures=False)
+        measured = trial.b * metrics["max_abs_inv_err"]
+        held = measured <= e_max
+        iterations.append(dict(iteration=i, e_max=e_max, measured_b_max_e=measured, held=held,
+                               max_abs_inv_err=metrics["max_abs_inv_err"],
+                               max_rel_err_settled=metrics["max_rel_err_settled"]))
+        report(f"iteration {i}: e_max = {e_max:.6g}, measured b*max|e| = {measured:.6g} "
+               f"({'held' if held else 'exceeded'}), max rel err settled = {metrics['max_rel_err_settled']:.4g}")
+        if held:
+            break
+        e_max = measured * (1.0 + margin)
+    result = dict(converged=iterations[-1]["held"], e_max=iterations[-1]["e_max"], margin=margin,
+                  iterations=iterations)
+    return result

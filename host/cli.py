@@ -1,0 +1,201 @@
+"""hemsmc command line: a thin layer over the library.
+
+Every command that takes --config also takes --set section.key=value
+(repeatable), validated like the file. Bad input exits with status 2 and one
+line naming the field and what is allowed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from codegen import config as config_mod
+from codegen.config import ConfigError
+
+
+class UsageError(Exception):
+    """Bad command-line input (other than the config): one line, exit status 2."""
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, help="TOML config file (see configs/)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable), e.g. --set controller.law=discrete")
+
+
+def _add_scheme(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheme", choices=("paper", "sampled"), default=None,
+                   help="paper: implicit, iterated at updates; sampled: causal, as firmware runs "
+                        "(default: simulation.scheme of the config)")
+
+
+def _load(args) -> config_mod.Config:
+    return config_mod.load(args.config, args.set)
+
+
+def cmd_simulate(args) -> int:
+    from codegen.control import ReferenceController
+    from .run import run_to_dir
+    cfg = _load(args)
+    metrics = run_to_dir(cfg, ReferenceController(cfg), Path(args.out), args.scheme,
+                         figures=not args.no_figures)
+    _summary(metrics, Path(args.out))
+    return 0
+
+
+def cmd_forward(args) -> int:
+    from codegen.model import plant_model, prepared_state
+    cfg = _load(args)
+    if not args.dt > 0:
+        raise UsageError(f"--dt {args.dt!r}: must be > 0 (s)")
+    fields = read_field_csv(Path(args.field))
+    model = plant_model(cfg)
+    eps_mat, _ = model.forward(fields, args.dt, prepared_state(model, cfg))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w") as f:
+        f.write("eps_mat\n")
+        for v in eps_mat:
+            f.write(f"{float(v)!r}\n")
+    return 0
+
+
+def read_field_csv(path: Path) -> np.ndarray:
+    """One column of fields in V/m, one row per step. Lines before the first number are headers;
+    blank lines and lines starting with '#' are skipped anywhere."""
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise UsageError(f"--field {path}: no such file") from None
+    values, started = [], False
+    for n, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        try:
+            v = float(text.split(",")[0])
+        except ValueError:
+            if started:
+                raise UsageError(f"--field {path}:{n}: {text!r} is not a number (V/m)") from None
+            continue
+        if not np.isfinite(v):
+            raise UsageError(f"--field {path}:{n}: {text!r} must be a finite field (V/m)")
+        values.append(v)
+        started = True
+    if not values:
+        raise UsageError(f"--field {path}: holds no field values (one number per line, V/m)")
+    return np.array(values)
+
+
+def cmd_plot(args) -> int:
+    from .plots import plot_run
+    run_dir = Path(args.dir)
+    if not (run_dir / "log.csv").exists():
+        raise UsageError(f"{run_dir}: no log.csv there")
+    for p in plot_run(run_dir):
+        print(p)
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from codegen.control import ReferenceController
+    from .calibrate import calibrate_e_max
+    cfg = _load(args)
+    out = Path(args.out)
+    result = calibrate_e_max(cfg, ReferenceController, out, args.scheme, margin=args.margin,
+                             max_iter=args.max_iter, start=args.start)
+    (out / "calibration.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"e_max = {result['e_max']:.6g} after {len(result['iterations'])} iteration(s)"
+          f"{'' if result['converged'] else ' (NOT converged)'}; see {out / 'calibration.json'}")
+    return 0 if result["converged"] else 1
+
+
+def cmd_experiment(args) -> int:
+    from .experiment import run_experiment
+    cases = {}
+    for text in args.case or ["case1=configs/paper_case1.toml", "case2=configs/paper_case2.toml"]:
+        name, sep, path = text.partition("=")
+        if not sep or not name or not path:
+            raise UsageError(f"--case {text!r}: must be NAME=CONFIG.toml")
+        cases[name] = Path(path)
+    make = _controller_factory(args)
+    run_experiment(cases, Path(args.out), make, floor_bits=tuple(args.bits), overrides=args.set)
+    print(f"wrote {Path(args.out) / 'summary.md'} and {Path(args.out) / 'summary.json'}")
+    return 0
+
+
+def _controller_factory(args):
+    from codegen.control import ReferenceController
+    return ReferenceController
+
+
+def _summary(metrics: dict, out: Path) -> None:
+    keys = ("engine", "scheme", "law", "max_rel_err_settled", "rms_rel_err", "max_abs_inv_err_settled",
+            "e_max_bound_held", "control_updates", "wall_s")
+    print(" ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
+                   for k in keys if k in metrics))
+    print(f"wrote {out / 'log.csv'}, {out / 'metrics.json'} and figures")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hemsmc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="closed loop on the numpy reference: log, metrics, figures")
+    _add_config(p)
+    _add_scheme(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
+    _add_config(p)
+    p.add_argument("--field", required=True, help="CSV, one field (V/m) per line; header lines allowed")
+    p.add_argument("--dt", required=True, type=float, help="time step (s)")
+    p.add_argument("--out", required=True, help="output CSV: header 'eps_mat', one value per step")
+    p.set_defaults(func=cmd_forward)
+
+    p = sub.add_parser("plot", help="redraw the figures of a run directory from its log.csv")
+    p.add_argument("dir")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("calibrate", help="find e_max by re-running until b*max|e| <= e_max")
+    _add_config(p)
+    _add_scheme(p)
+    p.add_argument("--out", required=True, help="output directory (last run + calibration.json)")
+    p.add_argument("--margin", type=float, default=0.02, help="relative margin on the measured bound")
+    p.add_argument("--max-iter", type=int, default=10)
+    p.add_argument("--start", type=float, default=None, help="first e_max (default: the config's)")
+    p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("experiment", help="the paper's experiment: both cases, calibrated e_max, "
+                                          "sampled loop, DAC floor; figures and summary.md")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--case", action="append", metavar="NAME=CONFIG",
+                   help="a case (repeatable; default case1/case2 = configs/paper_case{1,2}.toml)")
+    p.add_argument("--bits", type=int, nargs="+", default=[6, 8, 10, 12],
+                   help="DAC widths m of the floor study")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a value in every case's config")
+    p.set_defaults(func=cmd_experiment)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, UsageError) as exc:
+        print(f"hemsmc: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hemsmc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

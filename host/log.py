@@ -1,0 +1,105 @@
+"""Run logs: log.csv written row by row as the run goes, metrics.json at the end.
+
+log.csv has one row per plant step, columns ``t,eps_ref,eps,E,dac_code,u,inv_err,s``
+(the control columns E, dac_code, u, s hold their last value between updates;
+inv_err = eps_mat of the plant at that step minus u). Each row is flushed as it
+is written, so a crash leaves every step so far on disk.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from codegen.config import Config
+from codegen.simulate import LOG_COLUMNS, RunStats
+
+
+class LogWriter:
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "w", newline="", buffering=1)  # line-buffered: flushed per row
+        self._file.write(",".join(LOG_COLUMNS) + "\n")
+        self.rows = 0
+
+    def write(self, row: dict) -> None:
+        self._file.write(",".join(_fmt(row[c]) for c in LOG_COLUMNS) + "\n")
+        self.rows += 1
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return repr(float(v))
+
+
+def read_log(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a log.csv as float arrays (a partial log reads as far as it goes)."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if header != list(LOG_COLUMNS):
+            raise ValueError(f"{path}: not a hemsmc log (header {header!r})")
+        rows = [r for r in reader if len(r) == len(LOG_COLUMNS)]
+    data = np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+    return {c: data[:, i] for i, c in enumerate(LOG_COLUMNS)}
+
+
+def dac_half_level_strain(cfg: Config) -> float:
+    """Strain of half a DAC level on the poled material, d+ dE / 2 * (-b/a): the tracking floor."""
+    step = (cfg.dac.field_max - cfg.dac.field_min) / 2 ** cfg.dac.bits
+    return 0.5 * abs(cfg.material.d[0]) * step * (-cfg.b / cfg.a)
+
+
+def compute_metrics(cfg: Config, log: dict[str, np.ndarray], stats: RunStats | None,
+                    wall_s: float, engine: str, scheme: str) -> dict:
+    t, eps, ref, inv = log["t"], log["eps"], log["eps_ref"], log["inv_err"]
+    rel = np.abs(eps - ref) / np.abs(ref)
+    settled = t >= cfg.simulation.settle_time - 1e-12
+
+    def _max(x):
+        return float(np.max(x)) if x.size else math.nan
+
+    m = dict(
+        a=cfg.a, b=cfg.b, e_max=cfg.controller.e_max, dac_bits=cfg.dac.bits,
+        steps=int(t.size), control_updates=stats.control_updates if stats else None,
+        max_rel_err=_max(rel), max_rel_err_settled=_max(rel[settled]),
+        rms_rel_err=float(np.sqrt(np.mean(rel ** 2))) if rel.size else math.nan,
+        max_abs_inv_err=_max(np.abs(inv)), max_abs_inv_err_settled=_max(np.abs(inv[settled])),
+        wall_s=wall_s, engine=engine, scheme=scheme, law=cfg.controller.law,
+        config_hash=cfg.hash(),
+        max_abs_err_settled=_max(np.abs(eps - ref)[settled]),
+        dac_half_level_strain=dac_half_level_strain(cfg),
+    )
+    m["e_max_bound_held"] = bool(cfg.b * m["max_abs_inv_err_settled"] <= cfg.controller.e_max)
+    if stats is not None:
+        m.update(inverse_evaluations=stats.inverse_evaluations,
+                 fixed_point_iterations=stats.fixed_point_iterations,
+                 fixed_point_cycles=stats.fixed_point_cycles,
+                 fixed_point_cap_hits=stats.fixed_point_cap_hits,
+                 fixed_point_max_residual_kept=stats.fixed_point_max_residual_kept)
+        costs = [c for c in stats.update_cost if c]
+        if costs:
+            m.update(update_cost_ticks_max=max(costs), update_cost_ticks_mean=sum(costs) / len(costs))
+    return m
+
+
+def write_metrics(path: Path, metrics: dict) -> None:
+    Path(path).write_text(json.dumps(metrics, indent=2, sort_keys=False) + "\n")
+
+
+def read_metrics(path: Path) -> dict:
+    return json.loads(Path(path).read_text())

@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+
+from codegen import convergence
+from codegen.model import Actuator, PhaseFractions, activation_energy, plant_model, prepared_state
+from helpers import load
+
+
+def known_answer_fields(h=1e-4, steps=3000):
+    t = h * np.arange(steps)
+    return t, 1e6 * (1 - np.cos(2 * np.pi * 10 * t))
+
+
+def test_known_answer_of_the_specification():
+    cfg = load()
+    model = plant_model(cfg, 32, 32)
+    t, E = known_answer_fields()
+    eps, _ = model.forward(E, 1e-4, model.initial_state())
+    third = t >= 0.2 - 1e-12
+    assert eps[third].min() == pytest.approx(1.5755e-4, rel=1e-3)
+    assert eps[third].max() == pytest.approx(7.3367e-4, rel=1e-3)
+    assert eps[-1] == pytest.approx(1.9263e-4, rel=1e-3)
+
+
+def test_phase_fractions_stay_in_the_simplex_for_any_step():
+    cfg = load()
+    model = plant_model(cfg, 8, 8)
+    state = model.initial_state()
+    rng = np.random.default_rng(1)
+    for E, h in zip(rng.uniform(-4e6, 4e6, 300), 10 ** rng.uniform(-6, 1, 300)):
+        state = model.step(state, float(E), float(h), substeps=int(rng.integers(1, 4)))
+        for x in (state.x_plus, state.x_minus, state.x_90):
+            assert np.all(x >= -1e-15) and np.all(x <= 1 + 1e-15)
+        np.testing.assert_allclose(state.x_plus + state.x_minus + state.x_90, 1.0, atol=1e-14)
+    # a strong positive field poles everything positive; a strong negative one, negative
+    pos = model.step(state, 6e6, 1.0, 5)
+    assert np.all(pos.x_plus > 0.999)
+    neg = model.step(state, -6e6, 1.0, 5)
+    assert np.all(neg.x_minus > 0.999)
+
+
+def test_activation_energy_branches_are_continuous():
+    Fc = 2.0
+    F = np.array([-3.0, -2.0, -1.0, 0.0, 2.0, 3.0])
+    np.testing.assert_allclose(activation_energy(F, Fc), [2.0, 2.0, 1.125, 0.5, 0.0, 0.0])
+
+
+def test_substeps_equal_repeated_steps():
+    model = plant_model(load(), 8, 8)
+    s0 = model.initial_state()
+    a = model.step(s0, 7e5, 1e-4, 10)
+    b = s0
+    for _ in range(10):
+        b = model.step(b, 7e5, 1e-4)
+    np.testing.assert_allclose(a.x_plus, b.x_plus, rtol=0, atol=1e-15)
+
+
+def test_forward_model_converges_in_node_count():
+    cfg = load()
+    fields = convergence.test_excitation(cfg.simulation.h, cycles=2)
+    ref_model = plant_model(cfg, 80, 80)
+    ref, _ = ref_model.forward(fields, cfg.simulation.h, ref_model.initial_state())
+    errs = [convergence.forward_error(cfg, n, n, ref, fields) for n in (4, 16, 32, 64)]
+    assert errs[0] > 1e-2
+    assert errs[1] < 1e-3                  # the specification: 16 x 16 agrees to 1e-3
+    assert errs[3] < errs[2] < errs[1] < errs[0]
+    assert errs[3] < 1e-5
+
+
+def test_choose_node_counts_meets_the_accuracy():
+    cfg = load()
+    choice = convergence.choose_node_counts(cfg, 1e-3, cycles=1, reference_count=48)
+    assert choice.error <= 1e-3
+    assert choice.n_Fc * choice.n_EI <= 16 * 16
+
+
+def test_eps_mat_is_monotone_on_the_search_range_from_the_poled_state():
+    cfg = load()
+    model = plant_model(cfg, 16, 16)
+    state = prepared_state(model, cfg)
+    w = model.nodes.weight
+    # poling leaves most dipoles +; compressive prestress keeps part at 90 degrees
+    assert np.dot(w, state.x_plus) > 0.7 and np.dot(w, state.x_minus) < 0.15
+    fields = np.linspace(cfg.inverse.search_min, cfg.inverse.search_max, 129)
+    eps = [model.strain(model.step(state, float(E), 1e-4, 10), float(E)) for E in fields]
+    assert np.all(np.diff(eps) > 0)
+
+
+def test_actuator_steady_state_and_implicit_step():
+    cfg = load()
+    act = Actuator(cfg.a, cfg.b)
+    eps = 0.0
+    for _ in range(50):
+        eps = act.step(eps, 3e-4, 1e-4)
+    assert eps == pytest.approx(-cfg.b / cfg.a * 3e-4, rel=1e-12)
+    # (23): eps1 = (eps0 + h b eps_mat) / (1 - h a)
+    assert act.step(1e-4, 2e-4, 1e-4) == pytest.approx((1e-4 + 1e-4 * cfg.b * 2e-4) / (1 - 1e-4 * cfg.a))
+
+
+def test_initial_state_is_virgin():
+    model = plant_model(load(), 8, 8)
+    s = model.initial_state()
+    assert isinstance(s, PhaseFractions)
+    assert np.all(s.x_plus[model.nodes.E_I > 0] == 1) and np.all(s.x_minus[model.nodes.E_I < 0] == 1)
+    assert np.all(s.x_90 == 0)
