@@ -153,6 +153,26 @@ class Poling:
 
 
 @dataclass(frozen=True)
+class Firmware:
+    """The generated core: real type, reduced quadrature (n_Fc = 0: chosen for `accuracy`), budgets."""
+    real: str = _choice("float", "double")
+    accuracy: float = _num(0.0, 0.1, lo_open=True)
+    n_Fc: int = _num(0, 512, integer=True)
+    flash_budget: int = _num(1024, 1 << 30, integer=True, unit="bytes")
+    ram_budget: int = _num(1024, 1 << 30, integer=True, unit="bytes")
+
+
+@dataclass(frozen=True)
+class Link:
+    """Serial link of a HIL session; the firmware drives the safe field after safe_timeout of silence."""
+    baud: int = _num(300, 20_000_000, integer=True, unit="bit/s")
+    timeout: float = _num(0.0, 60.0, lo_open=True, unit="s")
+    retries: int = _num(0, 100, integer=True)
+    safe_timeout: float = _num(0.0, 60.0, lo_open=True, unit="s")
+    safe_field: float = _num(-1e9, 1e9, unit="V/m")
+
+
+@dataclass(frozen=True)
 class Config:
     material: Material
     densities: Densities
@@ -165,6 +185,8 @@ class Config:
     reference: Reference
     initial: Initial
     poling: Poling
+    firmware: Firmware
+    link: Link
 
     # --- derived quantities -------------------------------------------------
     @property
@@ -197,7 +219,7 @@ class Config:
 _SECTION_TYPES = {
     "material": Material, "densities": Densities, "quadrature": Quadrature, "actuator": Actuator,
     "dac": Dac, "inverse": Inverse, "controller": Controller, "simulation": Simulation,
-    "reference": Reference, "initial": Initial, "poling": Poling,
+    "reference": Reference, "initial": Initial, "poling": Poling, "firmware": Firmware, "link": Link,
 }
 
 
@@ -291,6 +313,12 @@ def _cross_checks(cfg: Config) -> None:
     if not dac_code_range(cfg)[1] > dac_code_range(cfg)[0]:
         raise ConfigError(f"inverse.search_max = {inv.search_max!r}: the search range must hold at least "
                           f"two DAC levels at dac.bits = {dac.bits}")
+    if not dac.field_min <= cfg.link.safe_field <= dac.field_max:
+        raise ConfigError(f"link.safe_field = {cfg.link.safe_field!r}: must lie in the DAC range "
+                          f"[{dac.field_min:g}, {dac.field_max:g}] V/m")
+    if cfg.firmware.n_Fc % q.points_per_panel:
+        raise ConfigError(f"firmware.n_Fc = {cfg.firmware.n_Fc}: must be 0 (choose) or a multiple of "
+                          f"quadrature.points_per_panel ({q.points_per_panel})")
     sim = cfg.simulation
     if sim.steps % sim.control_period:
         raise ConfigError(f"simulation.steps = {sim.steps}: must be a multiple of simulation.control_period "

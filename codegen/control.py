@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass, replace
 
 from .config import Config
-from .inverse import BisectionInverse
-from .model import HemModel, PhaseFractions, inverse_model, prepared_state
+from .inverse import BisectionInverse, HemPeriod, PeriodModel
+from .model import PhaseFractions, inverse_model
 
 
 @dataclass(frozen=True)
@@ -115,14 +115,18 @@ class Response:
 
 
 class ReferenceController:
-    """The numpy controller: a law, the bisection inverse and the inverse model's saved state."""
+    """The numpy controller: a law, the bisection inverse and the inverse model's saved state.
+
+    The inverse model defaults to the config's HEM (its quadrature, the inverse's
+    densities); the generated core's numpy twin passes a TableModel instead.
+    """
     engine = "numpy"
 
-    def __init__(self, cfg: Config, model: HemModel | None = None):
+    def __init__(self, cfg: Config, model: PeriodModel | None = None):
         self.params = LawParams.from_config(cfg)
-        self.model = model if model is not None else inverse_model(cfg)
+        self.model = model if model is not None else HemPeriod(inverse_model(cfg), cfg)
         self.inverse = BisectionInverse(self.model, cfg)
-        self.state: PhaseFractions = prepared_state(self.model, cfg)
+        self.state: PhaseFractions = self.model.initial_state()
         self.law_state = LawState()
 
     def update(self, m: Measurement, commit: bool = True) -> Response:

@@ -12,9 +12,38 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from .config import Config, dac_code_range, dac_field
-from .model import HemModel, PhaseFractions
+from .model import HemModel, PhaseFractions, prepared_state
+
+
+class PeriodModel(Protocol):
+    """A model the inverse can try levels on: one control period at a held DAC code."""
+
+    def advance(self, state: PhaseFractions, code: int) -> PhaseFractions: ...
+
+    def strain(self, state: PhaseFractions, E: float) -> float: ...
+
+    def initial_state(self) -> PhaseFractions: ...
+
+
+class HemPeriod:
+    """The HEM reference as a PeriodModel: `control_period` implicit Euler steps of size h."""
+
+    def __init__(self, model: HemModel, cfg: Config):
+        self.model, self.cfg = model, cfg
+        self.nodes = model.nodes
+
+    def advance(self, state: PhaseFractions, code: int) -> PhaseFractions:
+        sim = self.cfg.simulation
+        return self.model.step(state, float(dac_field(self.cfg, code)), sim.h, sim.control_period)
+
+    def strain(self, state: PhaseFractions, E: float) -> float:
+        return self.model.strain(state, E)
+
+    def initial_state(self) -> PhaseFractions:
+        return prepared_state(self.model, self.cfg)
 
 
 @dataclass(frozen=True)
@@ -27,12 +56,10 @@ class InverseResult:
 
 
 class BisectionInverse:
-    def __init__(self, model: HemModel, cfg: Config):
+    def __init__(self, model: PeriodModel, cfg: Config):
         self.model = model
         self.cfg = cfg
         self.code_lo, self.code_hi = dac_code_range(cfg)
-        self.h = cfg.simulation.h
-        self.substeps = cfg.simulation.control_period
         self.tolerance = cfg.inverse.tolerance
 
     @property
@@ -41,9 +68,8 @@ class BisectionInverse:
 
     def trial(self, state: PhaseFractions, code: int) -> tuple[float, PhaseFractions]:
         """eps_mat and phase fractions after one control period at DAC code `code`."""
-        E = float(dac_field(self.cfg, code))
-        new = self.model.step(state, E, self.h, self.substeps)
-        return self.model.strain(new, E), new
+        new = self.model.advance(state, code)
+        return self.model.strain(new, float(dac_field(self.cfg, code))), new
 
     def solve(self, state: PhaseFractions, target: float) -> InverseResult:
         lo, hi = self.code_lo, self.code_hi

@@ -50,35 +50,66 @@ def activation_energy(F, Fc):
     return (1.0 - ratio) ** 2 * Fc * 0.25
 
 
+def transition_rates(mat: Material, E_eff, Fc) -> np.ndarray:
+    """p_ab (eq. 2) for RATE_PAIRS at effective fields E_eff and coercive forces Fc, shape (4, n)  [1/s]."""
+    slope, offset = switching_force_coefficients(mat)
+    F = slope[:, None] * np.asarray(E_eff, dtype=float)[None, :] + offset[:, None]
+    return np.exp(-mat.gamma * activation_energy(F, np.asarray(Fc, dtype=float)[None, :])) / mat.tau
+
+
+def implicit_euler_map(rates: np.ndarray, h: float):
+    """Affine map (M, c) of one implicit Euler step of (1): x_new = M x + c, per node."""
+    p_p90, p_90p, p_m90, p_90m = rates
+    a11 = 1.0 + h * (p_90p + p_p90)
+    a12 = h * p_90p
+    a21 = h * p_90m
+    a22 = 1.0 + h * (p_90m + p_m90)
+    r1 = h * p_90p
+    r2 = h * p_90m
+    inv_det = 1.0 / (a11 * a22 - a12 * a21)
+    m11, m12, m21, m22 = a22 * inv_det, -a12 * inv_det, -a21 * inv_det, a11 * inv_det
+    return (m11, m12, m21, m22), (m11 * r1 + m12 * r2, m21 * r1 + m22 * r2)
+
+
+def map_power(M, c, n: int):
+    """The affine map (M, c) composed with itself n times (n steps with the field held)."""
+    m11, m12, m21, m22 = M
+    c1, c2 = c
+    P11, P12, P21, P22, q1, q2 = m11, m12, m21, m22, c1, c2
+    for _ in range(n - 1):
+        P11, P12, P21, P22 = m11 * P11 + m12 * P21, m11 * P12 + m12 * P22, m21 * P11 + m22 * P21, m21 * P12 + m22 * P22
+        q1, q2 = m11 * q1 + m12 * q2 + c1, m21 * q1 + m22 * q2 + c2
+    return (P11, P12, P21, P22), (q1, q2)
+
+
+def strain_coefficients(mat: Material) -> dict:
+    """eps_mat = K0 + KA A + KB B + E (D0 + DA A + DB B), A = sum w x+, B = sum w x- (eqs. 5-8, x90 eliminated)."""
+    d, e = mat.d, mat.eps_R
+    return dict(K0=mat.s_E * mat.sigma0 + e[2], KA=e[0] - e[2], KB=e[1] - e[2],
+                D0=d[2], DA=d[0] - d[2], DB=d[1] - d[2])
+
+
+def strain_from_fractions(k: dict, weight: np.ndarray, state: "PhaseFractions", E: float) -> float:
+    """eps_mat from the density-weighted sums A = sum w x+, B = sum w x- (see strain_coefficients)."""
+    A = float(np.dot(weight, state.x_plus))
+    B = float(np.dot(weight, state.x_minus))
+    return k["K0"] + k["KA"] * A + k["KB"] * B + E * (k["D0"] + k["DA"] * A + k["DB"] * B)
+
+
 class HemModel:
     """The material model on a fixed quadrature: rates, phase-fraction steps and eps_mat."""
 
     def __init__(self, mat: Material, nodes: Nodes):
         self.material = mat
         self.nodes = nodes
-        self.force_slope, self.force_offset = switching_force_coefficients(mat)
 
-    # --- rates -------------------------------------------------------------
     def rates(self, E: float) -> np.ndarray:
         """Transition rates p_ab (eq. 2) for RATE_PAIRS at every node, shape (4, n)  [1/s]."""
-        E_eff = E + self.nodes.E_I
-        F = self.force_slope[:, None] * E_eff[None, :] + self.force_offset[:, None]
-        dG = activation_energy(F, self.nodes.Fc[None, :])
-        return np.exp(-self.material.gamma * dG) / self.material.tau
+        return transition_rates(self.material, E + self.nodes.E_I, self.nodes.Fc)
 
-    # --- phase fractions -----------------------------------------------------
     def step_map(self, E: float, h: float):
         """Affine map (M, c) of one implicit Euler step of (1) with field E: x_new = M x + c."""
-        p_p90, p_90p, p_m90, p_90m = self.rates(E)
-        a11 = 1.0 + h * (p_90p + p_p90)
-        a12 = h * p_90p
-        a21 = h * p_90m
-        a22 = 1.0 + h * (p_90m + p_m90)
-        r1 = h * p_90p
-        r2 = h * p_90m
-        inv_det = 1.0 / (a11 * a22 - a12 * a21)
-        m11, m12, m21, m22 = a22 * inv_det, -a12 * inv_det, -a21 * inv_det, a11 * inv_det
-        return (m11, m12, m21, m22), (m11 * r1 + m12 * r2, m21 * r1 + m22 * r2)
+        return implicit_euler_map(self.rates(E), h)
 
     def step(self, state: PhaseFractions, E: float, h: float, substeps: int = 1) -> PhaseFractions:
         """`substeps` implicit Euler steps of size h with the field held at E."""
@@ -91,12 +122,7 @@ class HemModel:
     # --- macroscopic strain --------------------------------------------------
     def strain(self, state: PhaseFractions, E: float) -> float:
         """eps_mat(E) = s^E sigma0 + d(E) E + eps_irr(E) (eqs. 5, 7, 8)."""
-        mat, w = self.material, self.nodes.weight
-        xp, xm = state.x_plus, state.x_minus
-        x90 = 1.0 - xp - xm
-        d_bar = mat.d[0] * xp + mat.d[1] * xm + mat.d[2] * x90
-        eps_bar = mat.eps_R[0] * xp + mat.eps_R[1] * xm + mat.eps_R[2] * x90
-        return float(mat.s_E * mat.sigma0 + E * np.dot(w, d_bar) + np.dot(w, eps_bar))
+        return strain_from_fractions(strain_coefficients(self.material), self.nodes.weight, state, E)
 
     def initial_state(self, kind: str = "virgin") -> PhaseFractions:
         """Virgin state: x+ = 1 where E_I > 0, x- = 1 where E_I < 0, half each at E_I = 0."""

@@ -11,19 +11,18 @@ from pathlib import Path
 from typing import Callable
 
 from codegen.config import Config
-from codegen.simulate import Controller
 
 from .run import run_to_dir
 
 
-def calibrate_e_max(cfg: Config, make_controller: Callable[[Config], Controller], out_dir: Path,
+def calibrate_e_max(cfg: Config, engine, out_dir: Path,
                     scheme: str | None = None, margin: float = 0.02, max_iter: int = 10,
                     start: float | None = None, report: Callable[[str], None] = print) -> dict:
     e_max = cfg.controller.e_max if start is None else start
     iterations = []
     for i in range(1, max_iter + 1):
         trial = cfg.replace(controller=dataclasses.replace(cfg.controller, e_max=e_max))
-        metrics = run_to_dir(trial, make_controller(trial), out_dir, scheme, figures=False)
+        metrics = run_to_dir(trial, engine, out_dir, scheme, figures=False)
         measured = trial.b * metrics["max_abs_inv_err"]
         held = measured <= e_max
         iterations.append(dict(iteration=i, e_max=e_max, measured_b_max_e=measured, held=held,

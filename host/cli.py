@@ -16,6 +16,9 @@ import numpy as np
 from codegen import config as config_mod
 from codegen.config import ConfigError
 
+from .build import BuildError
+from .session import LinkError
+
 
 class UsageError(Exception):
     """Bad command-line input (other than the config): one line, exit status 2."""
@@ -33,16 +36,54 @@ def _add_scheme(p: argparse.ArgumentParser) -> None:
                         "(default: simulation.scheme of the config)")
 
 
+def _add_engine(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--engine", choices=("numpy", "native"), default="numpy",
+                   help="numpy reference, or the generated C compiled for this host (default: numpy)")
+
+
 def _load(args) -> config_mod.Config:
     return config_mod.load(args.config, args.set)
 
 
 def cmd_simulate(args) -> int:
-    from codegen.control import ReferenceController
+    from .engines import ReferenceEngine
     from .run import run_to_dir
     cfg = _load(args)
-    metrics = run_to_dir(cfg, ReferenceController(cfg), Path(args.out), args.scheme,
-                         figures=not args.no_figures)
+    metrics = run_to_dir(cfg, ReferenceEngine(), Path(args.out), args.scheme, figures=not args.no_figures)
+    _summary(metrics, Path(args.out))
+    return 0
+
+
+def _load_firmware_config(args) -> config_mod.Config:
+    """The config with the --bits / --real shorthands applied like --set."""
+    extra = []
+    if getattr(args, "bits", None) is not None:
+        extra.append(f"dac.bits={args.bits}")
+    if getattr(args, "real", None) is not None:
+        extra.append(f"firmware.real={args.real}")
+    return config_mod.load(args.config, args.set + extra)
+
+
+def cmd_generate(args) -> int:
+    from codegen import render
+    cfg = _load_firmware_config(args)
+    gen = render.generate(cfg, plant=args.with_plant)
+    paths = render.write(gen, Path(args.out))
+    r = gen.report
+    print(f"generated {len(paths)} files in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
+          f"m = {r['dac_bits']})")
+    print(f"core quadrature: {r['n_Fc']} Fc x {r['n_EI']} E_I nodes (E_I every {r['ei_stride_levels']} DAC "
+          f"levels), forward error {r['forward_error']:.3g} (accuracy {r['accuracy']:g})")
+    print(f"tables: {r['flash_bytes']} bytes flash, workspace {r['ram_bytes']} bytes RAM; "
+          f"{r['max_trials']} bisection trials at most")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from .engines import NativeEngine
+    from .run import run_to_dir
+    cfg = _load(args)
+    metrics = run_to_dir(cfg, NativeEngine(), Path(args.out), args.scheme, figures=not args.no_figures)
     _summary(metrics, Path(args.out))
     return 0
 
@@ -102,11 +143,11 @@ def cmd_plot(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from codegen.control import ReferenceController
     from .calibrate import calibrate_e_max
+    from .engines import ENGINES
     cfg = _load(args)
     out = Path(args.out)
-    result = calibrate_e_max(cfg, ReferenceController, out, args.scheme, margin=args.margin,
+    result = calibrate_e_max(cfg, ENGINES[args.engine](), out, args.scheme, margin=args.margin,
                              max_iter=args.max_iter, start=args.start)
     (out / "calibration.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"e_max = {result['e_max']:.6g} after {len(result['iterations'])} iteration(s)"
@@ -122,15 +163,10 @@ def cmd_experiment(args) -> int:
         if not sep or not name or not path:
             raise UsageError(f"--case {text!r}: must be NAME=CONFIG.toml")
         cases[name] = Path(path)
-    make = _controller_factory(args)
-    run_experiment(cases, Path(args.out), make, floor_bits=tuple(args.bits), overrides=args.set)
+    from .engines import ENGINES
+    run_experiment(cases, Path(args.out), ENGINES[args.engine](), floor_bits=tuple(args.bits), overrides=args.set)
     print(f"wrote {Path(args.out) / 'summary.md'} and {Path(args.out) / 'summary.json'}")
     return 0
-
-
-def _controller_factory(args):
-    from codegen.control import ReferenceController
-    return ReferenceController
 
 
 def _summary(metrics: dict, out: Path) -> None:
@@ -152,6 +188,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_simulate)
 
+    p = sub.add_parser("generate", help="render the C99 firmware core for a config")
+    _add_config(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--bits", type=int, default=None, help="DAC width m (as --set dac.bits=M)")
+    p.add_argument("--real", choices=("float", "double"), default=None,
+                   help="real type of the core (as --set firmware.real=...)")
+    p.add_argument("--with-plant", action="store_true",
+                   help="also emit the simulated plant and closed loop of the host build")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("run", help="native closed loop: generate, compile (cached), run; log, metrics, figures")
+    _add_config(p)
+    _add_scheme(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=cmd_run)
+
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
     _add_config(p)
     p.add_argument("--field", required=True, help="CSV, one field (V/m) per line; header lines allowed")
@@ -170,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--margin", type=float, default=0.02, help="relative margin on the measured bound")
     p.add_argument("--max-iter", type=int, default=10)
     p.add_argument("--start", type=float, default=None, help="first e_max (default: the config's)")
+    _add_engine(p)
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("experiment", help="the paper's experiment: both cases, calibrated e_max, "
@@ -177,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--case", action="append", metavar="NAME=CONFIG",
                    help="a case (repeatable; default case1/case2 = configs/paper_case{1,2}.toml)")
+    _add_engine(p)
     p.add_argument("--bits", type=int, nargs="+", default=[6, 8, 10, 12],
                    help="DAC widths m of the floor study")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -189,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as exc:
+    except (ConfigError, UsageError, BuildError, LinkError, ConnectionError) as exc:
         print(f"hemsmc: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -19,14 +19,10 @@ from pathlib import Path
 from typing import Callable
 
 from codegen.config import Config, load
-from codegen.simulate import Controller
 
 from .calibrate import calibrate_e_max
 from .log import dac_half_level_strain
 from .run import run_to_dir
-
-ControllerFactory = Callable[[Config], Controller]
-
 
 def reference_motion_floor(cfg: Config) -> float:
     """Half the reference's largest motion over one held period, A w T / 2 (strain)."""
@@ -34,7 +30,7 @@ def reference_motion_floor(cfg: Config) -> float:
     return 0.5 * r.amplitude * 2 * math.pi * r.frequency * sim.h * sim.control_period
 
 
-def run_experiment(case_configs: dict[str, Path], out: Path, make_controller: ControllerFactory,
+def run_experiment(case_configs: dict[str, Path], out: Path, engine,
                    floor_bits=(6, 8, 10, 12), overrides: list[str] | None = None,
                    report: Callable[[str], None] = print) -> dict:
     out = Path(out)
@@ -43,7 +39,7 @@ def run_experiment(case_configs: dict[str, Path], out: Path, make_controller: Co
 
     def record(name: str, cfg: Config, scheme: str) -> dict:
         report(f"== {name}")
-        m = run_to_dir(cfg, make_controller(cfg), out / name, scheme)
+        m = run_to_dir(cfg, engine, out / name, scheme)
         summary["runs"][name] = _row(m)
         report(_line(m))
         return m
@@ -51,7 +47,7 @@ def run_experiment(case_configs: dict[str, Path], out: Path, make_controller: Co
     for case, path in case_configs.items():
         cfg = load(path, overrides)
         report(f"== {case}_paper: calibrating e_max from {cfg.controller.e_max:g}")
-        cal = calibrate_e_max(cfg, make_controller, out / f"{case}_paper", "paper", report=report)
+        cal = calibrate_e_max(cfg, engine, out / f"{case}_paper", "paper", report=report)
         summary["calibration"][case] = cal
         tuned = _with(cfg, controller=dict(e_max=cal["e_max"]))
         record(f"{case}_paper", tuned, "paper")
@@ -61,7 +57,7 @@ def run_experiment(case_configs: dict[str, Path], out: Path, make_controller: Co
     first = load(next(iter(case_configs.values())), overrides)
     for bits in floor_bits:
         cfg = _with(first, controller=dict(law="discrete"), dac=dict(bits=bits))
-        m = run_to_dir(cfg, make_controller(cfg), out / f"floor_m{bits}", "sampled")
+        m = run_to_dir(cfg, engine, out / f"floor_m{bits}", "sampled")
         floor = dac_half_level_strain(cfg) + reference_motion_floor(cfg)
         row = dict(bits=bits, max_abs_err_settled=m["max_abs_err_settled"],
                    half_level=dac_half_level_strain(cfg), half_period_motion=reference_motion_floor(cfg),

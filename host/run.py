@@ -9,25 +9,28 @@ import time
 from pathlib import Path
 
 from codegen.config import Config
-from codegen.simulate import Controller, run
 
 from .log import LogWriter, compute_metrics, read_log, write_metrics
 from .plots import plot_run
 from .progress import Progress
 
 
-def run_to_dir(cfg: Config, controller: Controller, out_dir: Path, scheme: str | None = None,
+def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
                figures: bool = True, extra_metrics: dict | None = None) -> dict:
-    """Run, log and report; returns the metrics. A failing run leaves its partial log.csv."""
+    """Run `engine` (host/engines.py), log and report; returns the metrics.
+    A failing run leaves its partial log.csv."""
     scheme = scheme or cfg.simulation.scheme
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    engine.prepare(cfg)
     start = time.perf_counter()
     with LogWriter(out_dir / "log.csv") as log:
-        stats = run(cfg, controller, log.write, scheme=scheme,
-                    progress=Progress(f"{controller.engine} {scheme}"))
+        stats = engine.execute(cfg, scheme, log.write, Progress(f"{engine.name} {scheme}"))
     wall = time.perf_counter() - start
-    metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, controller.engine, scheme)
+    metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, engine.name, scheme)
+    link = getattr(engine, "link_stats", None)
+    if link:
+        metrics["link"] = link
     metrics.update(extra_metrics or {})
     write_metrics(out_dir / "metrics.json", metrics)
     if figures:

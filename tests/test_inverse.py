@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from codegen.config import dac_field
-from codegen.inverse import BisectionInverse
+from codegen.inverse import BisectionInverse, HemPeriod
 from codegen.model import plant_model, prepared_state
 from helpers import load
 
@@ -11,7 +11,7 @@ from helpers import load
 def setup():
     cfg = load()
     model = plant_model(cfg, 12, 12)
-    return cfg, model, BisectionInverse(model, cfg), prepared_state(model, cfg)
+    return cfg, model, BisectionInverse(HemPeriod(model, cfg), cfg), prepared_state(model, cfg)
 
 
 def test_inverse_returns_the_nearer_bracketing_level(setup):

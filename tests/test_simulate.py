@@ -8,6 +8,7 @@ import pytest
 from codegen.control import ReferenceController
 from codegen.simulate import LOG_COLUMNS, run
 from host.calibrate import calibrate_e_max
+from host.engines import ReferenceEngine
 from host.log import read_log
 from host.plots import FIGURES
 from helpers import CASE1, load
@@ -76,15 +77,19 @@ def test_a_crash_keeps_the_log_so_far(tmp_path):
                 raise RuntimeError("target lost")
             return super().update(m, commit)
 
+    class FailingEngine(ReferenceEngine):
+        def execute(self, cfg, scheme, on_row, progress=None):
+            return run(cfg, Failing(cfg), on_row, scheme=scheme)
+
     with pytest.raises(RuntimeError, match="target lost"):
-        run_to_dir(cfg, Failing(cfg), tmp_path, "sampled")
+        run_to_dir(cfg, FailingEngine(), tmp_path, "sampled")
     log = read_log(tmp_path / "log.csv")
     assert log["t"].size == 120          # 12 updates x 10 steps, every one on disk
 
 
 def test_calibration_reruns_until_the_bound_holds(tmp_path):
     cfg = load(CASE1, "simulation.steps=1500")
-    result = calibrate_e_max(cfg, ReferenceController, tmp_path, "paper", start=0.35, report=lambda s: None)
+    result = calibrate_e_max(cfg, ReferenceEngine(), tmp_path, "paper", start=0.35, report=lambda s: None)
     its = result["iterations"]
     assert result["converged"] and len(its) >= 2
     assert not its[0]["held"] and its[-1]["held"]

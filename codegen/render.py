@@ -1,0 +1,113 @@
+"""Render the C99 core (and the host plant) from Jinja2 templates.
+
+Strict templates (a missing value is an error, never an empty string in C),
+byte-identical output for the same config (no timestamps; the config hash is in
+every header), lossless literals: doubles as repr (shortest round trip, <= 17
+digits), floats as %.9g with an f suffix.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import jinja2
+import numpy as np
+
+from .config import Config
+from .model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
+from .tables import CoreTables, choose_core_tables
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+CORE_FILES = ("hemsmc_config.h", "hemsmc_tables.h", "hemsmc_core.h", "hemsmc_core.c")
+PLANT_FILES = ("hemsmc_plant.h", "hemsmc_plant.c")
+
+
+def c_double(x) -> str:
+    v = float(x)
+    if not np.isfinite(v):
+        raise ValueError(f"non-finite value {v!r} cannot be a C literal")
+    return repr(v)
+
+
+def c_float(x) -> str:
+    v = np.float32(x)
+    if not np.isfinite(v):
+        raise ValueError(f"non-finite value {x!r} cannot be a C literal")
+    text = "%.9g" % float(v)
+    if not any(ch in text for ch in ".e"):
+        text += ".0"
+    return text + "f"
+
+
+def _array(values, fmt, per_line: int = 6) -> str:
+    flat = [fmt(v) for v in np.asarray(values).ravel()]
+    return ",\n".join("    " + ", ".join(flat[i:i + per_line]) for i in range(0, len(flat), per_line))
+
+
+def environment(real: str) -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), undefined=jinja2.StrictUndefined,
+                             trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
+                             autoescape=False)
+    c_real = c_float if real == "float" else c_double
+    env.filters.update(c_real=c_real, c_double=c_double, c_array=lambda v: _array(v, c_real),
+                       c_double_array=lambda v: _array(v, c_double),
+                       c_int_array=lambda v: _array(v, lambda x: str(int(x)), 16))
+    return env
+
+
+@dataclass(frozen=True)
+class Generated:
+    files: dict            # name -> text
+    tables: CoreTables
+    report: dict
+
+
+def plant_context(cfg: Config) -> dict:
+    model = plant_model(cfg)
+    init = prepared_state(model, cfg)
+    slope, offset = switching_force_coefficients(cfg.material)
+    n = model.nodes
+    return dict(n=n.count, n_Fc=n.Fc_axis.size, n_EI=n.EI_axis.size, Fc=n.Fc, EI=n.E_I, weight=n.weight,
+                init_plus=init.x_plus, init_minus=init.x_minus,
+                dac_field=cfg.dac.field_min + (cfg.dac.field_max - cfg.dac.field_min)
+                * np.arange(2 ** cfg.dac.bits + 1) / 2 ** cfg.dac.bits,
+                slope=slope, offset=offset, gamma=cfg.material.gamma, tau=cfg.material.tau,
+                h=cfg.simulation.h, a=cfg.a, b=cfg.b, strain=strain_coefficients(cfg.material),
+                fp_max_iter=cfg.simulation.fixed_point_max_iter, fp_tol=cfg.simulation.fixed_point_tol)
+
+
+def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None) -> Generated:
+    """All generated files for cfg (the core; with `plant`, the host plant and closed loop)."""
+    real = cfg.firmware.real
+    real_size = 4 if real == "float" else 8
+    t = tables if tables is not None else choose_core_tables(cfg)
+    h = cfg.hash()
+    ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
+               dac_levels=cfg.dac_levels, t=t, real=real, real_size=real_size,
+               control_period=cfg.simulation.control_period,
+               safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)))
+    names = CORE_FILES + (PLANT_FILES if plant else ())
+    if plant:
+        ctx["p"] = plant_context(cfg)
+    env = environment(real)
+    files = {name: env.get_template(name + ".j2").render(**ctx) for name in names}
+    report = dict(config_hash=h, real=real, dac_bits=cfg.dac.bits, n_Fc=t.n_Fc, n_EI=t.n_EI,
+                  n_nodes=t.n_nodes, ei_stride_levels=t.stride, n_grid=t.n_grid,
+                  forward_error=t.forward_error, accuracy=cfg.firmware.accuracy,
+                  study=[dict(n_Fc=n, forward_error=e) for n, e in t.study],
+                  flash_bytes=t.flash_bytes(real_size), ram_bytes=t.ram_bytes(real_size),
+                  max_trials=t.max_trials)
+    return Generated(files, t, report)
+
+
+def write(gen: Generated, out_dir: Path) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, text in gen.files.items():
+        path = out_dir / name
+        path.write_text(text)
+        paths.append(path)
+    (out_dir / "hemsmc_report.json").write_text(json.dumps(gen.report, indent=2) + "\n")
+    return paths

@@ -1,0 +1,66 @@
+/* Serial protocol of hemsmc: COBS-framed payloads with a CRC-32, independent of the config.
+ *
+ * Wire: COBS(payload || crc32(payload), little-endian) followed by a 0x00 delimiter, so a
+ * receiver resynchronises at the next 0x00 after any corruption. Payload: type (u8), seq (u8),
+ * body. Numbers are little-endian; reals are the core's hemsmc_real (size in HELLO_ACK). */
+#ifndef HEMSMC_PROTOCOL_H
+#define HEMSMC_PROTOCOL_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define HEMSMC_PROTOCOL_VERSION 1
+
+#ifndef HEMSMC_FRAME_MAX
+#define HEMSMC_FRAME_MAX 128   /* largest payload, bytes; host builds raise it for SIM_ROWS */
+#endif
+/* encoded size of a payload of n bytes: CRC, COBS overhead, delimiter */
+#define HEMSMC_WIRE_MAX(n) ((n) + 4 + ((n) + 4) / 254 + 2)
+
+/* host -> firmware */
+#define HEMSMC_MSG_HELLO 0x01       /* body: none */
+#define HEMSMC_MSG_UPDATE 0x02      /* body: flags u8 (bit0 commit), eps, eps_ref, eps_ref_dot (real) */
+#define HEMSMC_MSG_SIM_START 0x03   /* host board only. body: scheme u8, eps0 f64 */
+#define HEMSMC_MSG_SIM_PERIOD 0x04  /* host board only. body: eps_ref f64, eps_ref_dot f64 */
+/* firmware -> host */
+#define HEMSMC_MSG_HELLO_ACK 0x81
+#define HEMSMC_MSG_RESPONSE 0x82
+#define HEMSMC_MSG_SIM_ACK 0x83
+#define HEMSMC_MSG_SIM_ROWS 0x84
+#define HEMSMC_MSG_SAFE 0x90        /* body: reason u8, frames_bad u32; sent unasked */
+#define HEMSMC_MSG_ERROR 0xFF       /* body: error u8, type of the request u8 */
+
+#define HEMSMC_ERR_UNKNOWN_TYPE 1
+#define HEMSMC_ERR_LENGTH 2
+#define HEMSMC_ERR_REJECTED 3       /* NaN, inf or out-of-range input */
+#define HEMSMC_ERR_UNSUPPORTED 4    /* e.g. SIM messages on a target without a plant */
+
+#define HEMSMC_SAFE_SILENCE 1       /* no valid frame within link.safe_timeout */
+
+uint32_t hemsmc_crc32(const uint8_t *data, size_t n);
+
+/* payload -> wire bytes (COBS of payload + CRC, then 0x00); returns the number of bytes */
+size_t hemsmc_frame_encode(const uint8_t *payload, size_t n, uint8_t *wire);
+
+/* Streaming decoder. Feed bytes one at a time. */
+typedef struct {
+    uint8_t buf[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
+    size_t len;
+    uint8_t overflow;
+    uint32_t frames_ok, frames_bad;
+} hemsmc_rx;
+
+#define HEMSMC_RX_NONE 0
+#define HEMSMC_RX_BAD (-1)   /* a delimiter ended a frame with bad COBS, length or CRC */
+
+void hemsmc_rx_init(hemsmc_rx *rx);
+/* returns the payload length (> 0) when a valid frame ends, HEMSMC_RX_NONE, or HEMSMC_RX_BAD */
+int hemsmc_rx_byte(hemsmc_rx *rx, uint8_t byte, uint8_t *payload, size_t cap);
+
+/* little-endian helpers */
+void hemsmc_put_u16(uint8_t *p, uint16_t v);
+void hemsmc_put_u32(uint8_t *p, uint32_t v);
+uint16_t hemsmc_get_u16(const uint8_t *p);
+uint32_t hemsmc_get_u32(const uint8_t *p);
+
+#endif

@@ -1,0 +1,117 @@
+"""Build the firmware: generate the core for a config, compile it, cache the result by hash.
+
+Targets: ``host`` (the system cc; a POSIX process that speaks the protocol on
+stdin/stdout and carries the simulated plant for native closed-loop runs) and
+``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M4F image for QEMU). The cache key
+covers the config hash, the real type, the target, the compiler and every
+template and firmware source, so a change to any of them rebuilds.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from codegen import render
+from codegen.config import Config
+from firmware import FIRMWARE_DIR
+
+WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
+FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]
+FIRMWARE_SOURCES = ("main.c", "protocol.c")
+
+
+class BuildError(RuntimeError):
+    """A compiler is missing or a compile failed; the message carries the command and its output."""
+
+
+@dataclass(frozen=True)
+class Build:
+    target: str
+    directory: Path      # build directory (generated sources in gen/)
+    binary: Path
+    report: dict
+
+
+def cache_root() -> Path:
+    return Path(os.environ.get("HEMSMC_CACHE", Path.home() / ".cache" / "hemsmc"))
+
+
+def warning_flags(real: str) -> list[str]:
+    return WARNINGS + (FLOAT_WARNINGS if real == "float" else [])
+
+
+def find_compiler(target: str) -> str:
+    name = os.environ.get("CC", "cc") if target == "host" else "arm-none-eabi-gcc"
+    path = shutil.which(name)
+    if path is None:
+        hint = ("install a C compiler (e.g. apt-get install gcc)" if target == "host" else
+                "apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi")
+        raise BuildError(f"no compiler '{name}' for target {target}: {hint}")
+    return path
+
+
+def frame_max(cfg: Config) -> int:
+    """Largest payload of the host build: a SIM_ROWS frame."""
+    return 64 + 16 * cfg.simulation.control_period
+
+
+def _sources_digest() -> str:
+    h = hashlib.sha256()
+    for path in sorted(list(render.TEMPLATES.glob("*.j2")) + list(FIRMWARE_DIR.rglob("*.[ch]"))
+                       + list(FIRMWARE_DIR.rglob("Makefile")) + list(FIRMWARE_DIR.rglob("*.ld"))):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build:
+    """Generate and compile (or reuse the cached build of) cfg for `target`."""
+    if target not in ("host", "mps2-an386"):
+        raise BuildError(f"target {target!r}: must be 'host' or 'mps2-an386'")
+    cc = find_compiler(target)
+    key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{_sources_digest()}".encode()).hexdigest()[:20]
+    directory = Path(cache or cache_root()) / f"{target}-{key}"
+    binary = directory / ("hemsmc_native" if target == "host" else "hemsmc.elf")
+    report_path = directory / "gen" / "hemsmc_report.json"
+    if binary.exists() and report_path.exists():
+        import json
+        return Build(target, directory, binary, json.loads(report_path.read_text()))
+    gen = render.generate(cfg, plant=(target == "host"))
+    tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    render.write(gen, tmp / "gen")
+    if target == "host":
+        _compile_host(cfg, cc, tmp)
+    else:
+        _compile_mcu(cfg, tmp)
+    shutil.rmtree(directory, ignore_errors=True)
+    tmp.rename(directory)
+    return Build(target, directory, binary, gen.report)
+
+
+def _run(cmd: list[str], cwd: Path) -> None:
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"compile failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}")
+
+
+def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
+    fw = FIRMWARE_DIR
+    cmd = [cc, *warning_flags(cfg.firmware.real), "-O2", "-DHEMSMC_WITH_PLANT",
+           f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
+           "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES],
+           str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]
+    _run(cmd, directory)
+
+
+def _compile_mcu(cfg: Config, directory: Path) -> None:
+    board = FIRMWARE_DIR / "boards" / "mps2-an386"
+    srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c",
+                                    *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])
+    cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc",
+           f"SRCS={srcs}", f"INC={directory / 'gen'} {FIRMWARE_DIR}"]
+    _run(cmd, directory)

@@ -1,0 +1,85 @@
+"""Engines: who computes the closed loop of a run.
+
+* ``numpy``  — the reference controller and plant (codegen).
+* ``native`` — the generated C, host-compiled: its own plant and core in one process, fed the
+  reference over the frame protocol on a pty, answering one SIM_ROWS frame per control period.
+* a controller on a link (HIL, host/hil.py) — the firmware's core; the plant is the numpy reference.
+
+Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from codegen.config import Config
+from codegen.control import ReferenceController
+from codegen.simulate import RunStats, reference_strain, run
+
+from .build import build, frame_max
+from .session import Link, LinkError, NativeSimulation, TargetLost
+from .transport import native_pty
+
+
+class ReferenceEngine:
+    name = "numpy"
+
+    def prepare(self, cfg: Config) -> None:
+        """Work done before the run is timed (nothing for numpy)."""
+
+    def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
+        return run(cfg, ReferenceController(cfg), on_row, scheme=scheme, progress=progress)
+
+
+class NativeEngine:
+    name = "native"
+
+    def __init__(self, cache: Path | None = None):
+        self.cache = cache
+        self.link_stats = None
+
+    def prepare(self, cfg: Config) -> Path:
+        """Generate and compile (cached): not part of the timed run."""
+        return build(cfg, "host", self.cache).binary
+
+    def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
+        binary = self.prepare(cfg)
+        sim, n = cfg.simulation, cfg.simulation.control_period
+        stats = RunStats()
+        with native_pty(binary, timeout=cfg.link.timeout) as (port, proc):
+            link = Link(port, max(cfg.link.timeout, 5.0), cfg.link.retries, frame_max(cfg))
+            try:
+                native = NativeSimulation(link, cfg)
+                native.start(scheme, reference_strain(cfg, 0.0)[0])
+                for k in range(0, sim.steps, n):
+                    t_update = (k + 1) * sim.h if scheme == "paper" else k * sim.h
+                    r = native.period(*reference_strain(cfg, t_update))
+                    _account(stats, r, cfg)
+                    for i in range(n):
+                        t = (k + i + 1) * sim.h
+                        on_row(dict(t=t, eps_ref=reference_strain(cfg, t)[0], eps=r["eps"][i], E=r["field"],
+                                    dac_code=r["code"], u=r["u"], inv_err=r["eps_mat"][i] - r["u"], s=r["s"]))
+                    if progress:
+                        progress(k + n, sim.steps)
+            except LinkError as exc:
+                if proc.poll() is not None:
+                    err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+                    raise TargetLost(f"native process exited with status {proc.returncode}"
+                                     f"{': ' + err if err else ''}") from exc
+                raise
+            finally:
+                self.link_stats = link.stats.summary()
+        return stats
+
+
+def _account(stats: RunStats, r: dict, cfg: Config) -> None:
+    stats.control_updates += 1
+    stats.inverse_evaluations += r["evaluations"]
+    stats.update_cost.append(r["ticks"])
+    stats.fixed_point_iterations += r["iterations"]
+    stats.fixed_point_cycles += int(r["cycle"])
+    stats.fixed_point_cap_hits += int(r["cap"])
+    if r["residual_kept"] > cfg.simulation.fixed_point_tol:
+        stats.fixed_point_max_residual_kept = max(stats.fixed_point_max_residual_kept, r["residual_kept"])
+
+
+ENGINES = {"numpy": ReferenceEngine, "native": NativeEngine}

@@ -1,0 +1,174 @@
+"""The serial protocol, host side: COBS frames with CRC-32, and the messages (see firmware/protocol.h).
+
+Wire: COBS(payload || crc32(payload) little-endian) + 0x00. Payload: type u8, seq u8, body.
+The decoder takes any byte stream and returns whole valid payloads; every frame it
+has to drop (bad COBS, bad CRC, too short, too long) is counted, with the bytes it
+discarded, never silently lost.
+"""
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass
+
+PROTOCOL_VERSION = 1
+
+HELLO, UPDATE, SIM_START, SIM_PERIOD = 0x01, 0x02, 0x03, 0x04
+HELLO_ACK, RESPONSE, SIM_ACK, SIM_ROWS = 0x81, 0x82, 0x83, 0x84
+SAFE, ERROR = 0x90, 0xFF
+REPLY_TO = {HELLO: HELLO_ACK, UPDATE: RESPONSE, SIM_START: SIM_ACK, SIM_PERIOD: SIM_ROWS}
+
+ERRORS = {1: "unknown message type", 2: "bad length", 3: "input rejected (NaN, inf or out of range)",
+          4: "unsupported on this target"}
+MAX_PAYLOAD = 4096
+
+
+def crc32(data: bytes) -> int:
+    return binascii.crc32(data) & 0xFFFFFFFF
+
+
+def cobs_encode(data: bytes) -> bytes:
+    out = bytearray([0])
+    code_at, code = 0, 1
+    for byte in data:
+        if byte == 0:
+            out[code_at] = code
+            code_at, code = len(out), 1
+            out.append(0)
+        else:
+            out.append(byte)
+            code += 1
+            if code == 0xFF:
+                out[code_at] = code
+                code_at, code = len(out), 1
+                out.append(0)
+    out[code_at] = code
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes | None:
+    out = bytearray()
+    i = 0
+    while i < len(data):
+        code = data[i]
+        i += 1
+        if code == 0 or i + code - 1 > len(data):
+            return None
+        out += data[i:i + code - 1]
+        i += code - 1
+        if code != 0xFF and i < len(data):
+            out.append(0)
+    return bytes(out)
+
+
+def encode_frame(payload: bytes) -> bytes:
+    return cobs_encode(payload + struct.pack("<I", crc32(payload))) + b"\x00"
+
+
+@dataclass
+class DecoderStats:
+    frames_ok: int = 0
+    frames_bad: int = 0          # delimited frames dropped: bad COBS, CRC or length
+    bytes_discarded: int = 0     # bytes of the dropped frames (delimiters included)
+
+
+class FrameDecoder:
+    """Byte stream -> payloads. Resynchronises at every 0x00."""
+
+    def __init__(self, max_payload: int = MAX_PAYLOAD):
+        self.buf = bytearray()
+        self.max_wire = max_payload + 4 + (max_payload + 4) // 254 + 2
+        self.stats = DecoderStats()
+        self.overflow = False
+
+    def feed(self, data: bytes) -> list[bytes]:
+        frames = []
+        *complete, tail = bytes(data).split(b"\x00")
+        for chunk in complete:
+            self._append(chunk)
+            payload = self._finish()
+            if payload is not None:
+                frames.append(payload)
+        self._append(tail)
+        return frames
+
+    def _append(self, chunk: bytes) -> None:
+        if len(self.buf) + len(chunk) > self.max_wire:
+            self.overflow = True
+            self.stats.bytes_discarded += len(chunk)
+        else:
+            self.buf += chunk
+
+    def _finish(self) -> bytes | None:
+        raw, overflow = bytes(self.buf), self.overflow
+        self.buf.clear()
+        self.overflow = False
+        if not raw and not overflow:
+            return None                       # bare delimiter
+        decoded = None if overflow else cobs_decode(raw)
+        if decoded is None or len(decoded) < 6 or \
+                crc32(decoded[:-4]) != struct.unpack("<I", decoded[-4:])[0]:
+            self.stats.frames_bad += 1
+            self.stats.bytes_discarded += len(raw) + 1
+            return None
+        self.stats.frames_ok += 1
+        return decoded[:-4]
+
+
+# --- messages -------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Hello:
+    protocol: int
+    config_id: bytes       # first 8 bytes of the config hash
+    dac_bits: int
+    real_size: int
+    n_Fc: int
+    n_EI: int
+    law: int
+    control_period: int
+    safe_code: int
+    has_plant: bool
+
+
+HELLO_FORMAT = "<H8sBBHHBHHB"
+
+
+def parse_hello(body: bytes) -> Hello:
+    if len(body) != struct.calcsize(HELLO_FORMAT):
+        raise ValueError(f"HELLO_ACK of {len(body)} bytes, expected {struct.calcsize(HELLO_FORMAT)}")
+    f = struct.unpack(HELLO_FORMAT, body)
+    return Hello(*f[:9], has_plant=bool(f[9]))
+
+
+def real_format(real_size: int) -> str:
+    return {4: "f", 8: "d"}[real_size]
+
+
+def pack_update(eps: float, eps_ref: float, eps_ref_dot: float, commit: bool, real_size: int) -> bytes:
+    r = real_format(real_size)
+    return struct.pack(f"<B3{r}", 1 if commit else 0, eps, eps_ref, eps_ref_dot)
+
+
+def output_format(real_size: int) -> str:
+    r = real_format(real_size)
+    return f"<BH4{r}BI"         # status, code, field, u, s, eps_mat_est, evaluations, ticks
+
+
+def parse_response(body: bytes, real_size: int) -> dict:
+    fmt = output_format(real_size)
+    n = struct.calcsize(fmt)
+    if len(body) < n:
+        raise ValueError(f"RESPONSE of {len(body)} bytes, expected {n}")
+    _, code, field, u, s, est, evaluations, ticks = struct.unpack(fmt, body[:n])
+    return dict(code=code, field=field, u=u, s=s, eps_mat_est=est, evaluations=evaluations, ticks=ticks)
+
+
+def parse_sim_rows(body: bytes, real_size: int, period: int) -> dict:
+    n = struct.calcsize(output_format(real_size))
+    out = parse_response(body, real_size)
+    iterations, cycle, cap, residual = struct.unpack("<HBBd", body[n:n + 12])
+    rows = struct.unpack(f"<{2 * period}d", body[n + 12:n + 12 + 16 * period])
+    out.update(iterations=iterations, cycle=bool(cycle), cap=bool(cap), residual_kept=residual,
+               eps=rows[0::2], eps_mat=rows[1::2])
+    return out

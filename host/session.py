@@ -1,0 +1,170 @@
+"""Lockstep sessions with a target: requests, answers, retries, link statistics.
+
+Neither side advances until the other has answered. A request is sent with a
+sequence number; the host waits `link.timeout` for the answer of that number and
+sends the same request again up to `link.retries` times (the firmware answers a
+repeated sequence number from its cache, so a retried update is never applied
+twice). Frames that fail their CRC, stray bytes and unasked SAFE reports are
+counted, never lost silently.
+"""
+from __future__ import annotations
+
+import random
+import struct
+import time
+from dataclasses import asdict, dataclass, field
+
+from codegen.config import Config
+from codegen.control import Measurement, Response
+
+from . import protocol as P
+
+
+class LinkError(RuntimeError):
+    """The target answered with an error, or something that does not belong to the session."""
+
+
+class TargetLost(LinkError):
+    """No answer after all retries."""
+
+
+class ConfigMismatch(LinkError):
+    """The firmware was built from another config, or is otherwise not what the host expects."""
+
+
+@dataclass
+class LinkStats:
+    requests: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    retries: int = 0
+    crc_errors: int = 0          # frames dropped by the decoder (CRC, COBS or length)
+    bytes_discarded: int = 0
+    stale_frames: int = 0        # valid frames answering an older request
+    safe_reports: int = 0        # SAFE frames: the firmware drove its safe code
+    rtt_s: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        d = asdict(self)
+        rtt = sorted(d.pop("rtt_s"))
+        if rtt:
+            d.update(rtt_mean_s=sum(rtt) / len(rtt), rtt_p50_s=rtt[len(rtt) // 2],
+                     rtt_p99_s=rtt[min(len(rtt) - 1, int(0.99 * len(rtt)))], rtt_max_s=rtt[-1])
+        return d
+
+
+class Link:
+    def __init__(self, port, timeout: float, retries: int, max_payload: int = P.MAX_PAYLOAD):
+        self.port = port
+        self.timeout = timeout
+        self.retries = retries
+        self.decoder = P.FrameDecoder(max_payload)
+        self.stats = LinkStats()
+        self.seq = random.randrange(256)
+        self.pending: list[bytes] = []
+
+    def request(self, msg_type: int, body: bytes = b"") -> bytes:
+        """Send a request and return the body of its answer."""
+        self.seq = (self.seq + 1) % 256
+        frame = P.encode_frame(bytes([msg_type, self.seq]) + body)
+        want = P.REPLY_TO[msg_type]
+        self.stats.requests += 1
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.stats.retries += 1
+            start = time.perf_counter()
+            self.port.write(frame)
+            self.stats.frames_sent += 1
+            reply = self._await(want, start + self.timeout)
+            if reply is not None:
+                self.stats.rtt_s.append(time.perf_counter() - start)
+                return reply
+        raise TargetLost(f"no answer to message 0x{msg_type:02x} after {self.retries + 1} tries of "
+                         f"{self.timeout:g} s (link.timeout, link.retries)")
+
+    def _await(self, want: int, deadline: float) -> bytes | None:
+        while True:
+            while self.pending:
+                payload = self.pending.pop(0)
+                body = self._classify(payload, want)
+                if body is not None:
+                    return body
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                return None
+            self.port.timeout = remaining
+            chunk = self.port.read(max(1, self.port.in_waiting))
+            if chunk:
+                self.pending += self.decoder.feed(chunk)
+                self.stats.crc_errors = self.decoder.stats.frames_bad
+                self.stats.bytes_discarded = self.decoder.stats.bytes_discarded
+
+    def _classify(self, payload: bytes, want: int) -> bytes | None:
+        self.stats.frames_received += 1
+        msg_type, seq, body = payload[0], payload[1], payload[2:]
+        if msg_type == P.SAFE:
+            self.stats.safe_reports += 1
+            return None
+        if seq != self.seq:
+            self.stats.stale_frames += 1
+            return None
+        if msg_type == P.ERROR:
+            code = body[0] if body else 0
+            raise LinkError(f"target error: {P.ERRORS.get(code, f'code {code}')}")
+        if msg_type != want:
+            self.stats.stale_frames += 1
+            return None
+        return body
+
+
+def config_id(cfg: Config) -> bytes:
+    return bytes.fromhex(cfg.hash()[:16])
+
+
+def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
+    """HELLO: refuse firmware of another protocol, config or real type."""
+    hello = P.parse_hello(link.request(P.HELLO))
+    if hello.protocol != P.PROTOCOL_VERSION:
+        raise ConfigMismatch(f"firmware speaks protocol {hello.protocol}, the host {P.PROTOCOL_VERSION}")
+    if hello.config_id != config_id(cfg):
+        raise ConfigMismatch(f"firmware built from config {hello.config_id.hex()}…, this config is "
+                             f"{cfg.hash()[:16]}…: rebuild it (hemsmc generate / hil builds it)")
+    want_real = 4 if cfg.firmware.real == "float" else 8
+    if hello.real_size != want_real or hello.dac_bits != cfg.dac.bits:
+        raise ConfigMismatch(f"firmware has {hello.real_size}-byte reals and {hello.dac_bits} DAC bits, "
+                             f"the config {want_real} and {cfg.dac.bits}")
+    if need_plant and not hello.has_plant:
+        raise ConfigMismatch("this firmware has no simulated plant (a target build); use hil")
+    return hello
+
+
+class RemoteController:
+    """The firmware's controller reached over a link: a Controller for codegen.simulate.run."""
+
+    def __init__(self, link: Link, cfg: Config, engine: str):
+        self.link = link
+        self.engine = engine
+        self.hello = handshake(link, cfg)
+        self.real_size = self.hello.real_size
+
+    def update(self, m: Measurement, commit: bool = True) -> Response:
+        body = self.link.request(P.UPDATE, P.pack_update(m.eps, m.eps_ref, m.eps_ref_dot, commit,
+                                                         self.real_size))
+        r = P.parse_response(body, self.real_size)
+        return Response(r["code"], r["field"], r["u"], r["s"], r["eps_mat_est"], r["evaluations"], r["ticks"])
+
+
+class NativeSimulation:
+    """The host build's own closed loop (C plant + C core): reference in, one SIM_ROWS per period out."""
+
+    def __init__(self, link: Link, cfg: Config):
+        self.link = link
+        self.cfg = cfg
+        self.hello = handshake(link, cfg, need_plant=True)
+
+    def start(self, scheme: str, eps0: float) -> None:
+        self.link.request(P.SIM_START, struct.pack("<Bd", 0 if scheme == "paper" else 1, eps0))
+
+    def period(self, eps_ref: float, eps_ref_dot: float) -> dict:
+        body = self.link.request(P.SIM_PERIOD, struct.pack("<dd", eps_ref, eps_ref_dot))
+        return P.parse_sim_rows(body, self.hello.real_size, self.cfg.simulation.control_period)
