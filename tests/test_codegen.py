@@ -1,0 +1,276 @@
+"""The generator: determinism, lossless literals, structure of the C, and the C against numpy."""
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen import render
+from codegen.control import Measurement, ReferenceController
+from codegen.model import plant_model, prepared_state
+from codegen.simulate import run
+from codegen.tables import TableModel, choose_core_tables
+from host.build import BuildError, build, warning_flags
+from host.engines import NativeEngine
+from helpers import CASE1, CASE2, load
+from native import compile_driver, drive, generate_to, have
+from tools import require_tool
+
+DOUBLE = ("firmware.real=double",)
+
+
+@pytest.fixture(scope="module")
+def case1_double():
+    return load(CASE1, *DOUBLE)
+
+
+def strip_hash(text: str) -> str:
+    return re.sub(r"[0-9a-f]{64}", "HASH", re.sub(r"HEMSMC_CONFIG_ID \{[^}]*\}", "ID", text))
+
+
+def test_same_config_gives_byte_identical_files():
+    cfg = load(CASE1)
+    a, b = render.generate(cfg).files, render.generate(load(CASE1)).files
+    assert a == b
+    assert cfg.hash() in a["hemsmc_config.h"] and cfg.hash() in a["hemsmc_core.c"]
+
+
+def test_a_change_of_m_changes_only_what_it_must():
+    f8 = render.generate(load(CASE1, "firmware.n_Fc=8"), plant=False).files
+    f9 = render.generate(load(CASE1, "firmware.n_Fc=8", "dac.bits=9"), plant=False).files
+    assert strip_hash(f8["hemsmc_core.c"]) == strip_hash(f9["hemsmc_core.c"])
+    assert strip_hash(f8["hemsmc_core.h"]) == strip_hash(f9["hemsmc_core.h"])
+    macros = lambda text: dict(re.findall(r"#define (\w+) (\S+)", strip_hash(text)))  # noqa: E731
+    m8, m9 = macros(f8["hemsmc_config.h"]), macros(f9["hemsmc_config.h"])
+    changed = {k for k in m8 if m8[k] != m9.get(k)}
+    assert changed == {"HEMSMC_DAC_BITS", "HEMSMC_DAC_LEVELS", "HEMSMC_CODE_LO", "HEMSMC_CODE_HI",
+                       "HEMSMC_SAFE_CODE", "HEMSMC_MAX_TRIALS", "HEMSMC_N_GRID", "HEMSMC_GRID_MIN",
+                       "HEMSMC_EI_STRIDE"}
+    assert m8["HEMSMC_DAC_LEVELS"] == "257" and m9["HEMSMC_DAC_LEVELS"] == "513"
+    assert m9["HEMSMC_MAX_TRIALS"] == "9"
+
+
+def _array_literals(text: str, name: str) -> list[str]:
+    body = re.search(rf"{name}\[[^\]]*\] = \{{(.*?)\}};", text, re.S).group(1)
+    return [tok for tok in re.split(r"[,\s]+", body) if tok]
+
+
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_literals_are_lossless(real):
+    cfg = load(CASE1, f"firmware.real={real}", "firmware.n_Fc=8")
+    gen = render.generate(cfg, plant=False)
+    t = gen.tables
+    text = gen.files["hemsmc_tables.h"]
+    for name, values in (("hemsmc_maps", t.maps), ("hemsmc_weight", t.weight),
+                         ("hemsmc_init_plus", t.init_plus), ("hemsmc_dac_field", t.dac_field)):
+        lits = _array_literals(text, name)
+        values = np.asarray(values).ravel()
+        assert len(lits) == values.size
+        if real == "float":
+            assert all(lit.endswith("f") for lit in lits)
+            parsed = np.array([np.float32(float(lit[:-1])) for lit in lits], dtype=np.float32)
+            assert np.array_equal(parsed.view(np.uint32), values.astype(np.float32).view(np.uint32))
+        else:
+            parsed = np.array([float(lit) for lit in lits])
+            assert np.array_equal(parsed.view(np.uint64), values.view(np.uint64))
+    # weights far below 1e-7 survive (a %f format would zero them)
+    assert t.weight.min() < 1e-12 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
+
+
+def test_c_float_literals_parse_as_c():
+    assert render.c_float(1.0) == "1.0f" and render.c_float(2e6) == "2000000.0f"
+    assert render.c_float(1.5e-30).endswith("e-30f")
+    with pytest.raises(ValueError):
+        render.c_float(float("nan"))
+
+
+def test_tables_match_the_hem_model():
+    """The period maps reproduce control_period implicit Euler steps of the HEM on the core's nodes."""
+    cfg = load(CASE1, "firmware.n_Fc=8")
+    t = choose_core_tables(cfg)
+    model = TableModel(t)
+    from codegen.inverse import HemPeriod
+    from codegen.model import HemModel
+    from codegen.tables import core_nodes
+    nodes, _ = core_nodes(cfg, 8)
+    hem = HemPeriod(HemModel(cfg.material, nodes), cfg)
+    s1, s2 = model.initial_state(), hem.initial_state()
+    np.testing.assert_array_equal(s1.x_plus, s2.x_plus)
+    for code in (t.code_lo, 150, 200, t.code_hi):
+        s1, s2 = model.advance(s1, code), hem.advance(s2, code)
+        np.testing.assert_allclose(s1.x_plus, s2.x_plus, rtol=0, atol=1e-14)
+        assert model.strain(s1, t.dac_field[code]) == pytest.approx(hem.strain(s2, t.dac_field[code]), rel=1e-12)
+
+
+def _compile_core(cfg, out, cc, extra=()):
+    generate_to(cfg, out, plant=False)
+    obj = out / "core.o"
+    cmd = [cc, *warning_flags(cfg.firmware.real), *extra, "-O2", "-c", str(out / "hemsmc_core.c"), "-o", str(obj)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr
+    return obj
+
+
+def _symbols(nm, obj):
+    out = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout
+    defined = {line.split()[-1] for line in out.splitlines() if re.search(r" [TDRB] ", line)}
+    undefined = {line.split()[-1] for line in out.splitlines() if re.search(r" U ", line)}
+    return defined, undefined
+
+
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_core_object_is_prefixed_and_self_contained(tmp_path, real):
+    require_tool("cc")
+    cfg = load(CASE1, f"firmware.real={real}", "firmware.n_Fc=8")
+    obj = _compile_core(cfg, tmp_path, "cc")
+    defined, undefined = _symbols("nm", obj)
+    assert defined and all(s.startswith("hemsmc_") for s in defined), defined
+    forbidden = {"malloc", "calloc", "realloc", "free", "printf", "fprintf", "puts", "fopen", "exp", "expf"}
+    assert not (undefined & forbidden), undefined
+    if have("clang"):
+        _compile_core(cfg, tmp_path / "clang", "clang")
+
+
+def test_float_core_is_free_of_double_maths_on_the_m4(tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    arch = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+    found = {}
+    for real in ("float", "double"):
+        cfg = load(CASE1, f"firmware.real={real}", "firmware.n_Fc=8")
+        obj = _compile_core(cfg, tmp_path / real, "arm-none-eabi-gcc", arch)
+        _, undefined = _symbols("arm-none-eabi-nm", obj)
+        found[real] = {s for s in undefined if s.startswith("__aeabi_d")}
+    assert found["float"] == set()
+    assert found["double"], "the check must see double helpers in the double build"
+    text = render.generate(load(CASE1, "firmware.n_Fc=8"), plant=False).files
+    assert "typedef float hemsmc_real;" in text["hemsmc_config.h"]
+    assert "#define HEMSMC_REAL_SIZE 4" in text["hemsmc_config.h"]
+    assert "hemsmc_real_size_check[sizeof(hemsmc_real) == HEMSMC_REAL_SIZE ? 1 : -1]" in text["hemsmc_core.h"]
+    # the check bites: the float header with a double real type does not compile
+    bad = tmp_path / "bad"
+    generate_to(load(CASE1, "firmware.n_Fc=8"), bad, plant=False)
+    cfg_h = bad / "hemsmc_config.h"
+    cfg_h.write_text(cfg_h.read_text().replace("typedef float hemsmc_real;", "typedef double hemsmc_real;"))
+    proc = subprocess.run(["arm-none-eabi-gcc", *arch, "-std=c99", "-c", str(bad / "hemsmc_core.c"), "-o",
+                           str(bad / "x.o")], capture_output=True, text=True)
+    assert proc.returncode != 0 and "hemsmc_real_size_check" in proc.stderr
+
+
+def test_double_forward_matches_numpy(tmp_path, case1_double):
+    exe = compile_driver(case1_double, tmp_path)
+    rng = np.random.default_rng(5)
+    fields = np.concatenate([1e6 * (1 - np.cos(2 * np.pi * 10 * 1e-4 * np.arange(600))),
+                             rng.uniform(-2e6, 2e6, 200)])
+    got = np.array(drive(exe, [f"plant {E!r}" for E in map(float, fields)]), dtype=float)
+    model = plant_model(case1_double)
+    expect, _ = model.forward(fields, case1_double.simulation.h, prepared_state(model, case1_double))
+    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=0)
+    # the core's own model against its numpy twin, on DAC codes
+    t = choose_core_tables(case1_double)
+    codes = rng.integers(t.code_lo, t.code_hi + 1, 300)
+    got = np.array(drive(exe, [f"core {c}" for c in codes]), dtype=float)
+    twin, state, expect = TableModel(t), None, []
+    state = twin.initial_state()
+    for c in codes:
+        state = twin.advance(state, int(c))
+        expect.append(twin.strain(state, t.dac_field[c]))
+    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("law", ["paper", "discrete"])
+def test_double_inverse_picks_the_same_code(tmp_path, case1_double, law):
+    cfg = load(CASE1, *DOUBLE, f"controller.law={law}")
+    exe = compile_driver(cfg, tmp_path)
+    twin = ReferenceController(cfg, TableModel(choose_core_tables(cfg)))
+    rng = np.random.default_rng(7)
+    lines, expect = [], []
+    for k in range(120):
+        m = Measurement(k * 1e-3, float(rng.uniform(2e-4, 4e-4)), float(rng.uniform(2e-4, 4e-4)),
+                        float(rng.uniform(-6e-3, 6e-3)))
+        commit = bool(k % 3)
+        lines.append(f"update {m.eps!r} {m.eps_ref!r} {m.eps_ref_dot!r} {int(commit)}")
+        expect.append(twin.update(m, commit))
+    for line, r in zip(drive(exe, lines), expect):
+        code, field, u, s, est, ev = line.split()
+        assert int(code) == r.code and int(ev) == r.evaluations
+        assert float(u) == pytest.approx(r.u, rel=1e-12) and float(est) == pytest.approx(r.eps_mat_est, rel=1e-12)
+
+
+def test_core_rejects_bad_input(tmp_path, case1_double):
+    exe = compile_driver(case1_double, tmp_path)
+    out = drive(exe, ["update nan 3e-4 0 1", "update 3e-4 inf 0 1", "update 0.5 3e-4 0 1",
+                      "update 3e-4 3e-4 1e9 1", "update 3e-4 3e-4 0 1"])
+    assert out[:4] == ["rejected"] * 4 and out[4] != "rejected"
+
+
+def _twin_run(cfg, scheme):
+    rows = []
+    run(cfg, ReferenceController(cfg, TableModel(choose_core_tables(cfg))), rows.append, scheme=scheme)
+    return np.array([r["eps"] for r in rows]), np.array([r["dac_code"] for r in rows])
+
+
+def _native_run(cfg, scheme, tmp_path):
+    rows = []
+    NativeEngine(tmp_path / "cache").execute(cfg, scheme, rows.append)
+    return np.array([r["eps"] for r in rows]), np.array([r["dac_code"] for r in rows])
+
+
+@pytest.mark.parametrize("scheme, law", [("paper", "paper"), ("sampled", "discrete")])
+def test_double_closed_loop_matches_numpy(tmp_path, scheme, law):
+    require_tool("cc")
+    cfg = load(CASE1, *DOUBLE, f"controller.law={law}")
+    eps_c, codes_c = _native_run(cfg, scheme, tmp_path)
+    eps_p, codes_p = _twin_run(cfg, scheme)
+    assert eps_c.size == eps_p.size == 5000
+    np.testing.assert_array_equal(codes_c, codes_p)
+    assert np.max(np.abs(eps_c - eps_p)) <= 1e-9
+
+
+def test_float_against_double(tmp_path):
+    require_tool("cc")
+    from host.log import compute_metrics
+    runs = {}
+    for real in ("float", "double"):
+        cfg = load(CASE2, f"firmware.real={real}", "controller.law=discrete")
+        rows = []
+        NativeEngine(tmp_path / "cache").execute(cfg, "sampled", rows.append)
+        log = {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+        runs[real] = compute_metrics(cfg, log, None, 0.0, "native", "sampled")
+    for key in ("max_rel_err_settled", "rms_rel_err", "max_abs_inv_err_settled"):
+        assert runs["float"][key] == pytest.approx(runs["double"][key], rel=0.10), key
+    # forward of the core's model: float within 1e-5 relative of double
+    exes = {real: compile_driver(load(CASE1, f"firmware.real={real}"), tmp_path / real) for real in ("float", "double")}
+    codes = [str(c) for c in np.random.default_rng(2).integers(128, 257, 200)]
+    f, d = (np.array(drive(exes[r], [f"core {c}" for c in codes]), dtype=float) for r in ("float", "double"))
+    np.testing.assert_allclose(f, d, rtol=1e-5)
+
+
+def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "no-such-cc")
+    with pytest.raises(BuildError, match="no compiler 'no-such-cc'"):
+        build(load(CASE1), "host", tmp_path)
+
+
+def test_failed_compile_keeps_the_output(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "false")
+    with pytest.raises(BuildError, match="compile failed"):
+        build(load(CASE1), "host", tmp_path)
+
+
+def test_native_crash_keeps_the_partial_log(tmp_path, monkeypatch):
+    """The native process dies mid-run: a clear error, every row so far on disk."""
+    require_tool("cc")
+    from host import engines
+    from host.log import read_log
+    from host.run import run_to_dir
+    cfg = load(CASE1, "link.timeout=0.2", "link.retries=0")
+    real = build(cfg, "host", tmp_path / "cache").binary
+    wrapper = tmp_path / "dies.sh"
+    # the target dies after about 60 frames of input
+    wrapper.write_text(f"#!/bin/sh\ndd bs=1 count=3000 2>/dev/null | {real}\nexit 3\n")
+    wrapper.chmod(0o755)
+    monkeypatch.setattr(engines.NativeEngine, "prepare", lambda self, cfg: wrapper)
+    with pytest.raises(engines.TargetLost, match="exited with status 3|no answer"):
+        run_to_dir(cfg, engines.NativeEngine(), tmp_path / "run", "sampled")
+    log = read_log(tmp_path / "run" / "log.csv")
+    assert 100 <= log["t"].size < 5000 and log["t"].size % 10 == 0
