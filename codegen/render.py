@@ -30,8 +30,15 @@ def c_double(x) -> str:
     return repr(v)
 
 
+def to_float32(x):
+    """float32 of x with subnormals flushed to zero: they are below 1.2e-38 of quantities bounded by
+    one (phase fractions, weights, map entries) and would only put the FPU on its slow path."""
+    v = np.asarray(x, dtype=np.float32)
+    return np.where(np.abs(v) < np.finfo(np.float32).tiny, np.float32(0), v)
+
+
 def c_float(x) -> str:
-    v = np.float32(x)
+    v = to_float32(x)
     if not np.isfinite(v):
         raise ValueError(f"non-finite value {x!r} cannot be a C literal")
     text = "%.9g" % float(v)

@@ -51,3 +51,28 @@ def test_plot_redraws_from_a_log(tmp_path):
     assert (tmp_path / "fig1_strain.png").exists() and (tmp_path / "fig5_surface.png").exists()
     r = hemsmc("plot", str(tmp_path / "missing"))
     assert r.returncode == 2 and "no log.csv" in r.stderr
+
+
+def test_generate_reports_nodes_and_footprint(tmp_path):
+    r = hemsmc("generate", "--config", str(CASE1), "--out", str(tmp_path / "gen"), "--bits", "9", "--real", "double")
+    assert r.returncode == 0, r.stderr
+    assert "bytes flash" in r.stdout and "Fc x" in r.stdout
+    names = {p.name for p in (tmp_path / "gen").iterdir()}
+    assert {"hemsmc_config.h", "hemsmc_tables.h", "hemsmc_core.h", "hemsmc_core.c", "hemsmc_report.json"} <= names
+    assert "#define HEMSMC_DAC_BITS 9" in (tmp_path / "gen" / "hemsmc_config.h").read_text()
+    r = hemsmc("generate", "--config", str(CASE1), "--out", str(tmp_path / "g2"), "--set", "firmware.flash_budget=2000")
+    assert r.returncode == 2 and "firmware.flash_budget" in r.stderr and "bytes" in r.stderr
+
+
+def test_run_writes_a_native_run(tmp_path):
+    import json
+    import os
+    from tools import require_tool
+    require_tool("cc")
+    env = dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache"))
+    r = hemsmc("run", "--config", str(CASE1), "--out", str(tmp_path / "run"), "--scheme", "sampled",
+               "--set", "controller.law=discrete", "--no-figures", env=env)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["engine"] == "native" and m["control_updates"] == 500 and m["max_rel_err_settled"] < 0.05
+    assert m["update_cost_ticks_mean"] > 0 and m["link"]["requests"] == 502

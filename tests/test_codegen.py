@@ -69,7 +69,7 @@ def test_literals_are_lossless(real):
         if real == "float":
             assert all(lit.endswith("f") for lit in lits)
             parsed = np.array([np.float32(float(lit[:-1])) for lit in lits], dtype=np.float32)
-            assert np.array_equal(parsed.view(np.uint32), values.astype(np.float32).view(np.uint32))
+            assert np.array_equal(parsed.view(np.uint32), render.to_float32(values).view(np.uint32))
         else:
             parsed = np.array([float(lit) for lit in lits])
             assert np.array_equal(parsed.view(np.uint64), values.view(np.uint64))

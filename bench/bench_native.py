@@ -1,0 +1,89 @@
+"""Native C against the numpy reference, in one run.
+
+    python3 bench/bench_native.py [--config configs/paper_case1.toml]
+
+1. The paper's run (5000 steps), both schemes: numpy reference engine vs the native engine
+   (generated C, double and float, own plant; build time excluded), rows discarded. The native wall
+   time includes the Python side (framing, pty); the C-side compute is the sum of the ticks the
+   firmware reports.
+2. One control update: the numpy reference controller (the config's quadrature), its numpy twin
+   on the core's reduced tables, and the C core (bench/c/core_bench.c, -O2), in microseconds.
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from codegen import config, render  # noqa: E402
+from codegen.control import Measurement, ReferenceController  # noqa: E402
+from codegen.simulate import reference_strain  # noqa: E402
+from codegen.tables import TableModel, choose_core_tables  # noqa: E402
+from firmware import FIRMWARE_DIR  # noqa: E402
+from host.build import warning_flags  # noqa: E402
+from host.engines import NativeEngine, ReferenceEngine  # noqa: E402
+
+
+def timed_run(engine, cfg, scheme):
+    engine.prepare(cfg)
+    start = time.perf_counter()
+    stats = engine.execute(cfg, scheme, lambda row: None)
+    return time.perf_counter() - start, stats
+
+
+def per_update_numpy(controller, cfg, n=300):
+    T = cfg.simulation.h * cfg.simulation.control_period
+    start = time.perf_counter()
+    for k in range(n):
+        ref, ref_dot = reference_strain(cfg, k * T)
+        controller.update(Measurement(k * T, ref, ref, ref_dot))
+    return (time.perf_counter() - start) / n
+
+
+def per_update_c(cfg, workdir: Path, n=20000) -> float:
+    gen = render.generate(cfg, plant=False)
+    render.write(gen, workdir)
+    exe = workdir / "core_bench"
+    subprocess.run(["cc", *warning_flags(cfg.firmware.real), "-O2", f"-I{workdir}", f"-I{FIRMWARE_DIR}",
+                    str(workdir / "hemsmc_core.c"), str(ROOT / "bench" / "c" / "core_bench.c"), "-lm",
+                    "-o", str(exe)], check=True)
+    out = subprocess.run([str(exe), str(n)], capture_output=True, text=True, check=True).stdout
+    return float(out.split()[0]) * 1e-9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "paper_case1.toml"))
+    args = ap.parse_args()
+    print("paper's run, 5000 steps (rows discarded, build excluded)")
+    for scheme, law in (("paper", "paper"), ("sampled", "discrete")):
+        cfg = config.load(args.config, [f"controller.law={law}"])
+        t_np, _ = timed_run(ReferenceEngine(), cfg, scheme)
+        for real in ("double", "float"):
+            c = config.load(args.config, [f"controller.law={law}", f"firmware.real={real}"])
+            t_c, stats = timed_run(NativeEngine(), c, scheme)
+            c_side = sum(stats.update_cost) * 1e-6
+            print(f"  scheme {scheme:7s} law {law:8s} numpy {t_np:6.3f} s | native {real:6s} {t_c:6.3f} s "
+                  f"(C side {c_side:6.3f} s) | ratio {t_np / t_c:6.1f}x wall, {t_np / c_side:7.1f}x C side")
+    print("one control update (sampled loop, 8 bisection trials)")
+    cfg = config.load(args.config)
+    ref = per_update_numpy(ReferenceController(cfg), cfg)
+    with tempfile.TemporaryDirectory() as tmp:
+        for real in ("double", "float"):
+            c = config.load(args.config, [f"firmware.real={real}"])
+            tables = choose_core_tables(c)
+            twin = per_update_numpy(ReferenceController(c, TableModel(tables)), c)
+            t_c = per_update_c(c, Path(tmp) / real)
+            print(f"  {real:6s}: numpy reference ({cfg.quadrature.n_Fc * cfg.quadrature.n_EI} nodes) "
+                  f"{ref * 1e6:8.1f} us | numpy twin ({tables.n_nodes} nodes) {twin * 1e6:7.1f} us | "
+                  f"C core {t_c * 1e6:6.2f} us | ratio {ref / t_c:6.0f}x vs reference, {twin / t_c:5.0f}x vs twin")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,122 @@
+"""Run a firmware ELF on QEMU's mps2-an386 machine (Cortex-M4F), its UART0 on a TCP port.
+
+    with qemu.launch("build/hemsmc.elf") as q:
+        link = serial.serial_for_url(q.url, timeout=1)
+
+QEMU runs with -icount: the guest's clock then advances by a fixed 2^shift ns
+per executed instruction instead of following the host's clock, so tick counts
+measured by the firmware are counts of instructions (instructions_from_ticks).
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+
+QEMU = "qemu-system-arm"
+MACHINE = "mps2-an386"
+CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
+
+
+@dataclasses.dataclass
+class QemuProcess:
+    url: str  # for serial.serial_for_url
+    process: subprocess.Popen
+    command: list[str]
+
+
+def find_qemu() -> str | None:
+    """Path of qemu-system-arm, or None when it is not installed."""
+    return shutil.which(QEMU)
+
+
+def instructions_from_ticks(ticks: float, shift: int, clock_hz: float = CPU_HZ) -> float:
+    """Instructions executed in `ticks` SysTick ticks under -icount shift=`shift`.
+
+    Under -icount every instruction takes exactly 2^shift ns of virtual time, and
+    SysTick counts the 25 MHz processor clock in that virtual time (40 ns a tick),
+    so instructions = ticks * 40 / 2^shift. The resolution is one tick, i.e.
+    40 / 2^shift instructions.
+    """
+    return ticks * (1e9 / clock_hz) / 2 ** shift
+
+
+def _free_port() -> int:
+    # Free now; QEMU binds it a moment later. Should another program take it in
+    # between, QEMU exits with "Address already in use", which launch reports.
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stop(process: subprocess.Popen) -> None:
+    """Terminate, then kill: never leave a QEMU behind, even on a second Ctrl-C."""
+    try:
+        if process.poll() is None:
+            process.terminate()
+            process.wait(timeout=2)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def _wait_listening(process: subprocess.Popen, port: int, timeout: float) -> bool | None:
+    """True once QEMU accepts on `port`, False if it exited first, None on timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            return False
+        try:
+            # QEMU serves one client at a time: this probe is closed at once, and a
+            # client connecting meanwhile waits in the listen backlog.
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return None
+
+
+@contextlib.contextmanager
+def launch(elf_path, icount_shift: int | None = 0, extra_args: Sequence[str] = (),
+           timeout: float = 10.0) -> Iterator[QemuProcess]:
+    """Run `elf_path` under QEMU until the block ends; yields a QemuProcess.
+
+    icount_shift=None runs without -icount (host speed, no instruction timing).
+    With icount, sleep=off makes an idle core (WFI) jump straight to the next
+    timer event instead of waiting for it in host time, so the wake-up happens at
+    an exact virtual instant: the run does not depend on host timing there, and
+    a firmware that only polls is unaffected. nodelay=on sends each UART byte at
+    once (without it a multi-byte reply can sit 40 ms in the host's TCP stack).
+    """
+    qemu = find_qemu()
+    if qemu is None:
+        raise RuntimeError(f"{QEMU} not found on PATH")
+    icount = [] if icount_shift is None else ["-icount", f"shift={int(icount_shift)},sleep=off"]
+    port = _free_port()
+    command = [qemu, "-M", MACHINE, "-nographic", "-monitor", "none", *icount,
+               "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
+               "-kernel", str(elf_path), *extra_args]
+    # QEMU's output goes to a file, not a pipe, so it can never block on a full pipe.
+    with tempfile.TemporaryFile() as log:
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log,
+                                   stderr=subprocess.STDOUT)
+        try:
+            listening = _wait_listening(process, port, timeout)
+            if listening:
+                yield QemuProcess(f"socket://127.0.0.1:{port}", process, command)
+                return
+        finally:
+            _stop(process)
+        log.seek(0)
+        output = log.read().decode(errors="replace").strip()
+    what = (f"did not listen on port {port} within {timeout} s" if listening is None
+            else f"exited with status {process.returncode}")
+    raise RuntimeError(f"QEMU {what}: {' '.join(command)}\n{output}")
