@@ -24,6 +24,9 @@ from .calibrate import calibrate_e_max
 from .log import dac_half_level_strain
 from .run import run_to_dir
 
+HOST_FLASH_BUDGET = 64 << 20
+
+
 def reference_motion_floor(cfg: Config) -> float:
     """Half the reference's largest motion over one held period, A w T / 2 (strain)."""
     r, sim = cfg.reference, cfg.simulation
@@ -56,7 +59,9 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
 
     first = load(next(iter(case_configs.values())), overrides)
     for bits in floor_bits:
-        cfg = _with(first, controller=dict(law="discrete"), dac=dict(bits=bits))
+        # a host study: wide DACs need larger period-map tables than an MCU budget allows
+        cfg = _with(first, controller=dict(law="discrete"), dac=dict(bits=bits),
+                    firmware=dict(flash_budget=max(first.firmware.flash_budget, HOST_FLASH_BUDGET)))
         m = run_to_dir(cfg, engine, out / f"floor_m{bits}", "sampled")
         floor = dac_half_level_strain(cfg) + reference_motion_floor(cfg)
         row = dict(bits=bits, max_abs_err_settled=m["max_abs_err_settled"],
@@ -107,7 +112,8 @@ def summary_markdown(summary: dict) -> str:
         steps = ", ".join(f"{it['e_max']:.5g} → {it['measured_b_max_e']:.5g}" for it in cal["iterations"])
         lines.append(f"- {case}: e_max = {cal['e_max']:.5g} after {len(cal['iterations'])} run(s) "
                      f"(used → measured b·max|e|: {steps})")
-    lines += ["", "## Tracking against the physical floor (sampled loop, discrete law)", "",
+    lines += ["", "## Tracking against the physical floor (sampled loop, discrete law, case 1; "
+              "flash budget lifted for wide DACs)", "",
               "| m | max abs err (settled) | half DAC level | half period of motion | floor | ratio | "
               "max rel err | rms rel err |", "|---|---|---|---|---|---|---|---|"]
     for r in summary["floor"]:
