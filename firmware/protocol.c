@@ -70,7 +70,8 @@ size_t hemsmc_frame_encode(const uint8_t *payload, size_t n, uint8_t *wire)
     for (i = 0; i < n; ++i)
         tmp[i] = payload[i];
     hemsmc_put_u32(tmp + n, hemsmc_crc32(payload, n));
-    len = cobs_encode(tmp, n + 4, wire);
+    wire[0] = 0;
+    len = 1 + cobs_encode(tmp, n + 4, wire + 1);
     wire[len++] = 0;
     return len;
 }
@@ -109,6 +110,7 @@ static int cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
 int hemsmc_rx_byte(hemsmc_rx *rx, uint8_t byte, uint8_t *payload, size_t cap)
 {
     uint8_t tmp[HEMSMC_FRAME_MAX + 4];
+    size_t i;
     int n;
     if (byte != 0) {
         if (rx->len < sizeof rx->buf)
@@ -127,7 +129,7 @@ int hemsmc_rx_byte(hemsmc_rx *rx, uint8_t byte, uint8_t *payload, size_t cap)
         rx->frames_bad++;
         return HEMSMC_RX_BAD;
     }
-    for (size_t i = 0; i < (size_t)(n - 4); ++i)
+    for (i = 0; i < (size_t)(n - 4); ++i)
         payload[i] = tmp[i];
     rx->frames_ok++;
     return n - 4;

@@ -1,7 +1,7 @@
 /* Serial protocol of hemsmc: COBS-framed payloads with a CRC-32, independent of the config.
  *
- * Wire: COBS(payload || crc32(payload), little-endian) followed by a 0x00 delimiter, so a
- * receiver resynchronises at the next 0x00 after any corruption. Payload: type (u8), seq (u8),
+ * Wire: 0x00, COBS(payload || crc32(payload), little-endian), 0x00. A receiver resynchronises at
+ * the next 0x00 after any corruption; the leading delimiter ends noise that came before a frame. Payload: type (u8), seq (u8),
  * body. Numbers are little-endian; reals are the core's hemsmc_real (size in HELLO_ACK). */
 #ifndef HEMSMC_PROTOCOL_H
 #define HEMSMC_PROTOCOL_H
@@ -15,7 +15,7 @@
 #define HEMSMC_FRAME_MAX 128   /* largest payload, bytes; host builds raise it for SIM_ROWS */
 #endif
 /* encoded size of a payload of n bytes: CRC, COBS overhead, delimiter */
-#define HEMSMC_WIRE_MAX(n) ((n) + 4 + ((n) + 4) / 254 + 2)
+#define HEMSMC_WIRE_MAX(n) ((n) + 4 + ((n) + 4) / 254 + 3)
 
 /* host -> firmware */
 #define HEMSMC_MSG_HELLO 0x01       /* body: none */
@@ -39,7 +39,7 @@
 
 uint32_t hemsmc_crc32(const uint8_t *data, size_t n);
 
-/* payload -> wire bytes (COBS of payload + CRC, then 0x00); returns the number of bytes */
+/* payload -> wire bytes (0x00, COBS of payload + CRC, 0x00); returns the number of bytes */
 size_t hemsmc_frame_encode(const uint8_t *payload, size_t n, uint8_t *wire);
 
 /* Streaming decoder. Feed bytes one at a time. */

@@ -9,6 +9,7 @@ template and firmware source, so a change to any of them rebuilds.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -78,16 +79,21 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build
     binary = directory / ("hemsmc_native" if target == "host" else "hemsmc.elf")
     report_path = directory / "gen" / "hemsmc_report.json"
     if binary.exists() and report_path.exists():
-        import json
         return Build(target, directory, binary, json.loads(report_path.read_text()))
     gen = render.generate(cfg, plant=(target == "host"))
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render.write(gen, tmp / "gen")
-    if target == "host":
-        _compile_host(cfg, cc, tmp)
-    else:
-        _compile_mcu(cfg, tmp)
+    try:
+        if target == "host":
+            _compile_host(cfg, cc, tmp)
+        else:
+            _compile_mcu(cfg, tmp)
+            gen.report["size"] = elf_size(tmp / "hemsmc.elf")
+            (tmp / "gen" / "hemsmc_report.json").write_text(json.dumps(gen.report, indent=2) + "\n")
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     shutil.rmtree(directory, ignore_errors=True)
     tmp.rename(directory)
     return Build(target, directory, binary, gen.report)
@@ -112,6 +118,14 @@ def _compile_mcu(cfg: Config, directory: Path) -> None:
     board = FIRMWARE_DIR / "boards" / "mps2-an386"
     srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c",
                                     *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])
-    cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc",
-           f"SRCS={srcs}", f"INC={directory / 'gen'} {FIRMWARE_DIR}"]
+    extra = " ".join(FLOAT_WARNINGS if cfg.firmware.real == "float" else [])
+    cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc", f"SRCS={srcs}",
+           f"INC={directory / 'gen'} {FIRMWARE_DIR}", f"EXTRA_CFLAGS={extra}"]
     _run(cmd, directory)
+
+
+def elf_size(elf: Path) -> dict:
+    """arm-none-eabi-size of an image: text, data, bss in bytes (flash = text + data, RAM = data + bss)."""
+    out = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True).stdout
+    text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
+    return dict(text=text, data=data, bss=bss, flash=text + data, ram=data + bss)

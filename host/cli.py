@@ -88,6 +88,23 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_hil(args) -> int:
+    from .hil import HilEngine
+    from .run import run_to_dir
+    cfg = _load(args)
+    scheme = args.scheme or "sampled"
+    if scheme != "sampled":
+        raise UsageError(f"--scheme {scheme}: a HIL session runs the sampled scheme only (a target cannot "
+                         f"iterate on the plant); the paper scheme is for simulate and run")
+    mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
+    engine = HilEngine(mode, args.port)
+    metrics = run_to_dir(cfg, engine, Path(args.out), scheme, figures=not args.no_figures)
+    _summary(metrics, Path(args.out))
+    link = metrics.get("link", {})
+    print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
+    return 0
+
+
 def cmd_forward(args) -> int:
     from codegen.model import plant_model, prepared_state
     cfg = _load(args)
@@ -204,6 +221,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("hil", help="HIL session: the firmware's controller on a target, the plant here")
+    _add_config(p)
+    _add_scheme(p)
+    p.add_argument("--out", required=True, help="output directory")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", metavar="URL",
+                       help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
+    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
+    where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
     _add_config(p)

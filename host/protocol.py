@@ -1,6 +1,6 @@
 """The serial protocol, host side: COBS frames with CRC-32, and the messages (see firmware/protocol.h).
 
-Wire: COBS(payload || crc32(payload) little-endian) + 0x00. Payload: type u8, seq u8, body.
+Wire: 0x00, COBS(payload || crc32(payload) little-endian), 0x00. Payload: type u8, seq u8, body.
 The decoder takes any byte stream and returns whole valid payloads; every frame it
 has to drop (bad COBS, bad CRC, too short, too long) is counted, with the bytes it
 discarded, never silently lost.
@@ -62,7 +62,8 @@ def cobs_decode(data: bytes) -> bytes | None:
 
 
 def encode_frame(payload: bytes) -> bytes:
-    return cobs_encode(payload + struct.pack("<I", crc32(payload))) + b"\x00"
+    """0x00, COBS(payload + CRC), 0x00: the leading delimiter ends any noise before the frame."""
+    return b"\x00" + cobs_encode(payload + struct.pack("<I", crc32(payload))) + b"\x00"
 
 
 @dataclass
@@ -77,7 +78,7 @@ class FrameDecoder:
 
     def __init__(self, max_payload: int = MAX_PAYLOAD):
         self.buf = bytearray()
-        self.max_wire = max_payload + 4 + (max_payload + 4) // 254 + 2
+        self.max_wire = max_payload + 4 + (max_payload + 4) // 254 + 3
         self.stats = DecoderStats()
         self.overflow = False
 

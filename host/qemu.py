@@ -21,6 +21,7 @@ from collections.abc import Iterator, Sequence
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
+DEFAULT_SHIFT = 0  # -icount shift of sessions: one instruction per ns, 40 instructions a tick
 
 
 @dataclasses.dataclass
@@ -47,8 +48,8 @@ def instructions_from_ticks(ticks: float, shift: int, clock_hz: float = CPU_HZ) 
 
 
 def _free_port() -> int:
-    # Free now; QEMU binds it a moment later. Should another program take it in
-    # between, QEMU exits with "Address already in use", which launch reports.
+    # Free now, and QEMU binds it a moment later: another program could take it in
+    # between, which is unlikely enough to accept.
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -85,7 +86,7 @@ def _wait_listening(process: subprocess.Popen, port: int, timeout: float) -> boo
 
 
 @contextlib.contextmanager
-def launch(elf_path, icount_shift: int | None = 0, extra_args: Sequence[str] = (),
+def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Sequence[str] = (),
            timeout: float = 10.0) -> Iterator[QemuProcess]:
     """Run `elf_path` under QEMU until the block ends; yields a QemuProcess.
 
@@ -95,6 +96,10 @@ def launch(elf_path, icount_shift: int | None = 0, extra_args: Sequence[str] = (
     an exact virtual instant: the run does not depend on host timing there, and
     a firmware that only polls is unaffected. nodelay=on sends each UART byte at
     once (without it a multi-byte reply can sit 40 ms in the host's TCP stack).
+
+    Raises RuntimeError, with the command and QEMU's output, when QEMU exits or
+    does not accept connections within `timeout` seconds. QEMU is terminated (or
+    killed) when the block ends, however it ends.
     """
     qemu = find_qemu()
     if qemu is None:

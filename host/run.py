@@ -31,6 +31,8 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
     link = getattr(engine, "link_stats", None)
     if link:
         metrics["link"] = link
+    if hasattr(engine, "report"):
+        metrics.update(engine.report(stats))
     metrics.update(extra_metrics or {})
     write_metrics(out_dir / "metrics.json", metrics)
     if figures:

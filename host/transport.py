@@ -51,3 +51,50 @@ def native_pty(binary: Path, baud: int = 115200, timeout: float = 1.0):
         os.close(master)
         if proc is not None:
             stop_process(proc)
+
+
+class FaultyPort:
+    """Fault injection around a port: bytes dropped, corrupted (one bit flipped) or duplicated, each
+    with probability rate/3, in both directions, from a seeded generator. Counts what it did."""
+
+    def __init__(self, port, rate: float, seed: int = 0):
+        import random
+        self.port = port
+        self.rate = rate
+        self.rng = random.Random(seed)
+        self.injected = {"dropped": 0, "corrupted": 0, "duplicated": 0}
+
+    def _mangle(self, data: bytes) -> bytes:
+        out = bytearray()
+        for byte in data:
+            r = self.rng.random()
+            if r < self.rate / 3:
+                self.injected["dropped"] += 1
+            elif r < 2 * self.rate / 3:
+                self.injected["corrupted"] += 1
+                out.append(byte ^ (1 << self.rng.randrange(8)))
+            elif r < self.rate:
+                self.injected["duplicated"] += 1
+                out += bytes([byte, byte])
+            else:
+                out.append(byte)
+        return bytes(out)
+
+    def write(self, data: bytes) -> int:
+        self.port.write(self._mangle(data))
+        return len(data)
+
+    def read(self, n: int = 1) -> bytes:
+        return self._mangle(self.port.read(n))
+
+    @property
+    def in_waiting(self) -> int:
+        return self.port.in_waiting
+
+    @property
+    def timeout(self):
+        return self.port.timeout
+
+    @timeout.setter
+    def timeout(self, value) -> None:
+        self.port.timeout = value

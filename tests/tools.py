@@ -1,4 +1,4 @@
-"""Test helpers for external tools (compilers, emulators)."""
+"""Tool checks: a missing tool skips a test on a developer's machine and fails it in CI."""
 import os
 import shutil
 
@@ -6,12 +6,10 @@ import pytest
 
 
 def require_tool(name: str) -> str:
-    """Path of the program `name`; skips the test when it is missing, or fails it
-    when the CI environment variable is set, where a missing tool is a broken setup."""
     path = shutil.which(name)
     if path is None:
-        message = f"{name} not found on PATH"
+        msg = f"{name} not found (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)"
         if os.environ.get("CI"):
-            pytest.fail(f"{message} (CI is set, so this is a failure, not a skip)")
-        pytest.skip(message)
+            pytest.fail(f"CI: {msg}")
+        pytest.skip(msg)
     return path

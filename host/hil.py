@@ -1,0 +1,93 @@
+"""Hardware-in-the-loop sessions: the firmware's core on a target, the plant simulated here.
+
+The target is reached through serial.serial_for_url: a real port, QEMU's UART
+(``--qemu``: the MCU image on an emulated Cortex-M4F) or the host build on a
+pseudo-terminal (``--native-pty``). The loop is codegen.simulate.run in the
+sampled scheme (a real target cannot iterate on the plant), the plant the
+converged numpy model; only the controller is remote.
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+
+from codegen.config import Config
+from codegen.simulate import Plant, RunStats, run
+
+from .build import BuildError, build
+from .session import Link, LinkError, RemoteController, TargetLost
+from .transport import native_pty, open_url
+
+
+class HilEngine:
+    """An engine (host/engines.py) whose controller is firmware on a link."""
+
+    def __init__(self, mode: str, port: str | None = None, cache: Path | None = None,
+                 wrap=None):
+        if mode not in ("port", "qemu", "native-pty"):
+            raise ValueError(f"mode {mode!r}")
+        self.mode, self.port_url, self.cache = mode, port, cache
+        self.name = {"port": "hil-port", "qemu": "hil-qemu", "native-pty": "hil-native-pty"}[mode]
+        self.wrap = wrap              # optional port wrapper (fault injection in tests)
+        self.link_stats = None
+        self.image = None
+
+    def prepare(self, cfg: Config) -> None:
+        if self.mode == "qemu":
+            self.image = build(cfg, "mps2-an386", self.cache)
+        elif self.mode == "native-pty":
+            self.image = build(cfg, "host", self.cache)
+
+    @contextmanager
+    def _port(self, cfg: Config):
+        if self.mode == "port":
+            port = open_url(self.port_url, cfg.link.baud, cfg.link.timeout)
+            try:
+                yield port, None
+            finally:
+                port.close()
+        elif self.mode == "native-pty":
+            with native_pty(self.image.binary, cfg.link.baud, cfg.link.timeout) as (port, proc):
+                yield port, proc
+        else:
+            from . import qemu
+            if qemu.find_qemu() is None:
+                raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
+            with qemu.launch(self.image.binary) as q:
+                port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
+                try:
+                    yield port, q.process
+                finally:
+                    port.close()
+
+    def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
+        if scheme != "sampled":
+            raise ValueError(f"scheme {scheme!r}: a HIL session runs the sampled scheme only "
+                             f"(the paper's implicit scheme iterates on the plant; use simulate or run)")
+        if self.image is None and self.mode != "port":
+            self.prepare(cfg)
+        with self._port(cfg) as (port, proc):
+            link = Link(self.wrap(port) if self.wrap else port, cfg.link.timeout, cfg.link.retries)
+            try:
+                controller = RemoteController(link, cfg, self.name)
+                return run(cfg, controller, on_row, scheme="sampled", plant=Plant(cfg), progress=progress)
+            except LinkError as exc:
+                if proc is not None and proc.poll() is not None:
+                    raise TargetLost(f"target process exited with status {proc.returncode}") from exc
+                raise
+            finally:
+                self.link_stats = link.stats.summary()
+
+    def report(self, stats: RunStats) -> dict:
+        """Cost of the target's updates: instructions under QEMU's -icount, microseconds natively."""
+        costs = [c for c in stats.update_cost if c]
+        if not costs:
+            return {}
+        if self.mode == "qemu":
+            from . import qemu
+            ins = [qemu.instructions_from_ticks(c, qemu.DEFAULT_SHIFT) for c in costs]
+            return dict(update_instructions_mean=sum(ins) / len(ins), update_instructions_max=max(ins),
+                        icount_shift=qemu.DEFAULT_SHIFT)
+        if self.mode == "native-pty":
+            return dict(update_cost_us_mean=sum(costs) / len(costs), update_cost_us_max=max(costs))
+        return {}

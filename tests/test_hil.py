@@ -1,0 +1,144 @@
+"""HIL sessions with the real pieces: QEMU's Cortex-M4F and the host build on a pty."""
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from codegen.control import Measurement
+from host import protocol as P
+from host.build import build
+from host.engines import NativeEngine
+from host.hil import HilEngine
+from host.log import read_log
+from host.run import run_to_dir
+from host.session import ConfigMismatch, Link, LinkError, RemoteController
+from host.transport import FaultyPort, native_pty
+from helpers import ROOT, load
+from test_simulate import hemsmc
+from tools import require_tool
+
+SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
+SAMPLED2 = ROOT / "configs" / "sampled_case2.toml"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+def _rows(engine, cfg):
+    rows = []
+    engine.execute(cfg, "sampled", rows.append)
+    return {k: np.array([r[k] for r in rows], dtype=float) for k in rows[0]}
+
+
+def _qemu_left(elf) -> bool:
+    return subprocess.run(["pgrep", "-f", str(elf)], capture_output=True).returncode == 0
+
+
+@pytest.mark.parametrize("path", [SAMPLED1, SAMPLED2], ids=["case1", "case2"])
+def test_qemu_session_matches_the_native_run(path, cache, tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    require_tool("cc")
+    cfg = load(path)
+    engine = HilEngine("qemu", cache=cache)
+    metrics = run_to_dir(cfg, engine, tmp_path / "qemu", "sampled", figures=False)
+    assert metrics["control_updates"] == 500 and metrics["steps"] == 5000
+    assert metrics["link"]["retries"] == 0 and metrics["link"]["crc_errors"] == 0
+    assert 1_000 < metrics["update_instructions_mean"] < 1_000_000
+    assert not _qemu_left(engine.image.binary)
+    hil = read_log(tmp_path / "qemu" / "log.csv")
+    native = _rows(NativeEngine(cache), cfg)
+    # same float core on an M4 and on x86 (IEEE single, no contraction), plants equal to 1e-12
+    assert np.mean(hil["dac_code"] == native["dac_code"]) > 0.99
+    assert np.max(np.abs(hil["eps"] - native["eps"])) < 2e-5
+    double = run_to_dir(load(path, "firmware.real=double"), NativeEngine(cache), tmp_path / "double",
+                        "sampled", figures=False)
+    for key in ("max_rel_err_settled", "rms_rel_err"):
+        assert metrics[key] == pytest.approx(double[key], rel=0.10)
+
+
+def test_native_pty_session_survives_a_noisy_link(cache):
+    require_tool("cc")
+    cfg = load(SAMPLED1, "link.timeout=0.05", "link.retries=20", "simulation.steps=2000")
+    clean = _rows(HilEngine("native-pty", cache=cache), cfg)
+    faults = []
+
+    def noisy(port):
+        faults.append(FaultyPort(port, rate=0.003, seed=4))
+        return faults[-1]
+
+    engine = HilEngine("native-pty", cache=cache, wrap=noisy)
+    noisy_rows = _rows(engine, cfg)
+    injected = faults[0].injected
+    assert sum(injected.values()) > 30
+    assert engine.link_stats["retries"] > 0 and engine.link_stats["crc_errors"] > 0
+    # nothing lost, nothing applied twice: the same trajectory as on a clean link
+    np.testing.assert_array_equal(noisy_rows["dac_code"], clean["dac_code"])
+    np.testing.assert_array_equal(noisy_rows["eps"], clean["eps"])
+
+
+def test_hello_refuses_firmware_of_another_config(cache):
+    require_tool("cc")
+    built = build(load(SAMPLED1), "host", cache)
+    with native_pty(built.binary) as (port, proc):
+        link = Link(port, 1.0, 1)
+        with pytest.raises(ConfigMismatch, match="built from config"):
+            RemoteController(link, load(SAMPLED1, "controller.lam=11"), "x")
+        # the same firmware is accepted by its own config
+        assert RemoteController(link, load(SAMPLED1), "x").hello.real_size == 4
+
+
+def _safe_frames(port, seconds):
+    dec = P.FrameDecoder()
+    end = time.monotonic() + seconds
+    frames = []
+    while time.monotonic() < end:
+        port.timeout = 0.05
+        frames += dec.feed(port.read(256))
+    return [f for f in frames if f[0] == P.SAFE]
+
+
+@pytest.mark.parametrize("target", ["native-pty", "qemu"])
+def test_firmware_drives_the_safe_code_on_silence(target, cache):
+    require_tool("cc")
+    cfg = load(SAMPLED1, "link.safe_timeout=0.05")
+    if target == "qemu":
+        require_tool("arm-none-eabi-gcc")
+        require_tool("qemu-system-arm")
+        from host import qemu
+        from host.transport import open_url
+        elf = build(cfg, "mps2-an386", cache).binary
+        ctx = qemu.launch(elf)
+        q = ctx.__enter__()
+        port = open_url(q.url, timeout=1.0)
+    else:
+        ctx = native_pty(build(cfg, "host", cache).binary)
+        port, _ = ctx.__enter__()
+    try:
+        link = Link(port, 1.0, 2)
+        ctrl = RemoteController(link, cfg, target)
+        assert _safe_frames(port, 0.3) == []            # no update yet: nothing to make safe
+        r = ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0))
+        assert r.code != ctrl.hello.safe_code
+        safe = _safe_frames(port, 1.5)
+        assert len(safe) == 1 and safe[0][2] == 1       # reported once, reason: silence
+        # rejected input is never fed to the model: an error, and the state is unchanged
+        with pytest.raises(LinkError, match="rejected"):
+            ctrl.update(Measurement(0.0, float("nan"), 3e-4, 0.0))
+        again = ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0), commit=False)
+        assert again.code == ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0), commit=False).code
+        # a committed update leaves the safe state; the next silence is reported again
+        ctrl.update(Measurement(1e-3, 3e-4, 3e-4, 0.0))
+        assert len(_safe_frames(port, 1.5)) == 1
+    finally:
+        if target == "qemu":
+            port.close()
+        ctx.__exit__(None, None, None)
+
+
+def test_hil_rejects_the_paper_scheme(tmp_path):
+    r = hemsmc("hil", "--config", str(SAMPLED1), "--out", str(tmp_path), "--native-pty", "--scheme", "paper")
+    assert r.returncode == 2 and "sampled scheme only" in r.stderr

@@ -1,0 +1,111 @@
+"""Frame codec: round trips, resynchronisation, counting of what is dropped, and a random fuzz."""
+import struct
+
+import numpy as np
+import pytest
+import serial
+
+from host import protocol as P
+from host.session import Link, LinkError, TargetLost
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 253, 254, 255, 508, 1000])
+def test_cobs_round_trip_without_zeros(n):
+    rng = np.random.default_rng(n)
+    data = bytes(rng.integers(0, 256, n, dtype=np.uint8)) + b"\x00\x00"
+    enc = P.cobs_encode(data)
+    assert 0 not in enc
+    assert P.cobs_decode(enc) == data
+
+
+def test_frames_survive_garbage_on_loop():
+    port = serial.serial_for_url("loop://", timeout=0.1)
+    frames = [bytes([P.RESPONSE, k]) + bytes(range(k)) for k in range(1, 30)]
+    garbage = b"\x13\x37\xff\x00\x42\x00\x00junk"
+    for f in frames:
+        port.write(garbage + P.encode_frame(f))
+    dec = P.FrameDecoder()
+    got = []
+    while True:
+        chunk = port.read(4096)
+        if not chunk:
+            break
+        got += dec.feed(chunk)
+    assert got == frames
+    assert dec.stats.frames_ok == len(frames)
+    assert dec.stats.frames_bad == 3 * len(frames)          # "\x13\x37\xff", "\x42", "junk" per round
+    assert dec.stats.bytes_discarded > 0
+
+
+def test_every_single_bit_flip_is_detected():
+    frame = P.encode_frame(bytes([P.UPDATE, 7]) + struct.pack("<B3d", 1, 3e-4, 3e-4, 1e-3))
+    for i in range(len(frame) - 1):
+        for bit in range(8):
+            bad = bytearray(frame)
+            bad[i] ^= 1 << bit
+            dec = P.FrameDecoder()
+            assert dec.feed(bytes(bad) + b"\x00") == []        # the flush ends any split part
+            assert dec.stats.frames_bad >= 1
+
+
+def test_decoder_fuzz_never_crashes_and_recovers():
+    rng = np.random.default_rng(11)
+    dec = P.FrameDecoder(max_payload=256)
+    sent = 0
+    for _ in range(300):
+        noise = bytes(rng.integers(0, 256, int(rng.integers(0, 600)), dtype=np.uint8))
+        payload = bytes(rng.integers(0, 256, int(rng.integers(2, 200)), dtype=np.uint8))
+        out = dec.feed(noise)
+        out += dec.feed(b"\x00" + P.encode_frame(payload))
+        assert payload in out
+        sent += 1
+    assert dec.stats.frames_ok >= sent
+    # oversized input is dropped and counted, not buffered forever
+    dec.feed(b"\x01" * 5000 + b"\x00")
+    assert len(dec.buf) == 0 and dec.stats.frames_bad > 0
+
+
+class Echo:
+    """A stand-in target on loop://-like semantics: answers requests with a fixed reply type."""
+
+    def __init__(self, drop_first=0):
+        self.port = serial.serial_for_url("loop://", timeout=0.05)
+        self.drop_first = drop_first
+
+    def write(self, data):
+        if self.drop_first:
+            self.drop_first -= 1
+            return len(data)
+        payload = P.FrameDecoder().feed(data)[0]
+        reply = bytes([P.REPLY_TO.get(payload[0], P.ERROR), payload[1]]) + b"ok"
+        if payload[0] == P.SIM_START:
+            reply = bytes([P.ERROR, payload[1], 4, payload[0]])
+        self.port.write(P.encode_frame(bytes([P.SAFE, 0, 1, 0, 0, 0, 0])) + P.encode_frame(reply))
+        return len(data)
+
+    def read(self, n=1):
+        return self.port.read(n)
+
+    @property
+    def in_waiting(self):
+        return self.port.in_waiting
+
+    @property
+    def timeout(self):
+        return self.port.timeout
+
+    @timeout.setter
+    def timeout(self, v):
+        self.port.timeout = v
+
+
+def test_link_retries_counts_and_gives_up():
+    target = Echo(drop_first=2)
+    link = Link(target, timeout=0.05, retries=3)
+    assert link.request(P.HELLO) == b"ok"
+    assert link.stats.retries == 2 and link.stats.safe_reports == 1
+    with pytest.raises(LinkError, match="unsupported"):
+        link.request(P.SIM_START, b"\x00" * 9)
+    silent = Echo(drop_first=10)
+    with pytest.raises(TargetLost, match="after 2 tries"):
+        Link(silent, timeout=0.02, retries=1).request(P.HELLO)
