@@ -129,3 +129,41 @@ def elf_size(elf: Path) -> dict:
     out = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True).stdout
     text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
     return dict(text=text, data=data, bss=bss, flash=text + data, ram=data + bss)
+
+
+TREE_MAKEFILE = """\
+# hemsmc firmware for {board}, config {hash}. Generated; build with: make
+# (arm-none-eabi-gcc and newlib: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)
+# Run on QEMU: qemu-system-arm -M mps2-an386 -nographic -kernel build/hemsmc.elf
+#   -serial tcp:127.0.0.1:4321,server=on,wait=off   and then: hemsmc hil --port socket://127.0.0.1:4321
+all:
+\t$(MAKE) -C boards/{board} OUT=$(CURDIR)/build NAME=hemsmc \\
+\t\tSRCS="$(CURDIR)/hemsmc_core.c $(CURDIR)/main.c $(CURDIR)/protocol.c" INC="$(CURDIR)" \\
+\t\tEXTRA_CFLAGS="{extra}"
+
+clean:
+\trm -rf build
+"""
+
+
+def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
+    """A self-contained, buildable firmware tree: the generated core, the hand-written firmware,
+    the board files and a Makefile. Builds it when the cross compiler is present and adds
+    arm-none-eabi-size to the report."""
+    out_dir = Path(out_dir)
+    gen = render.generate(cfg, plant=False)
+    render.write(gen, out_dir)
+    for name in ("main.c", "protocol.c", "protocol.h", "hal.h"):
+        shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
+    shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("echo_test.c"))
+    extra = " ".join(FLOAT_WARNINGS if cfg.firmware.real == "float" else [])
+    (out_dir / "Makefile").write_text(TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=extra))
+    report = dict(gen.report)
+    if shutil.which("arm-none-eabi-gcc") and shutil.which("make"):
+        _run(["make", "-s"], out_dir)
+        report["size"] = elf_size(out_dir / "build" / "hemsmc.elf")
+    else:
+        report["size"] = None
+    (out_dir / "hemsmc_report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report

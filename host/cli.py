@@ -67,11 +67,21 @@ def _load_firmware_config(args) -> config_mod.Config:
 def cmd_generate(args) -> int:
     from codegen import render
     cfg = _load_firmware_config(args)
-    gen = render.generate(cfg, plant=args.with_plant)
-    paths = render.write(gen, Path(args.out))
-    r = gen.report
-    print(f"generated {len(paths)} files in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
-          f"m = {r['dac_bits']})")
+    if args.target:
+        from .build import export_tree
+        r = export_tree(cfg, Path(args.out), args.target)
+        print(f"firmware tree for {args.target} in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
+              f"m = {r['dac_bits']}); build: make -C {args.out}")
+        if r["size"]:
+            z = r["size"]
+            print(f"arm-none-eabi-size: text {z['text']}, data {z['data']}, bss {z['bss']} bytes "
+                  f"(flash {z['flash']}, RAM {z['ram']})")
+    else:
+        gen = render.generate(cfg, plant=args.with_plant)
+        paths = render.write(gen, Path(args.out))
+        r = gen.report
+        print(f"generated {len(paths)} files in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
+              f"m = {r['dac_bits']})")
     print(f"core quadrature: {r['n_Fc']} Fc x {r['n_EI']} E_I nodes (E_I every {r['ei_stride_levels']} DAC "
           f"levels), forward error {r['forward_error']:.3g} (accuracy {r['accuracy']:g})")
     print(f"tables: {r['flash_bytes']} bytes flash, workspace {r['ram_bytes']} bytes RAM; "
@@ -213,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="real type of the core (as --set firmware.real=...)")
     p.add_argument("--with-plant", action="store_true",
                    help="also emit the simulated plant and closed loop of the host build")
+    p.add_argument("--target", choices=("mps2-an386",), default=None,
+                   help="emit a buildable firmware tree for a board (core, firmware, board files, Makefile)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("run", help="native closed loop: generate, compile (cached), run; log, metrics, figures")

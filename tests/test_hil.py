@@ -142,3 +142,25 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
 def test_hil_rejects_the_paper_scheme(tmp_path):
     r = hemsmc("hil", "--config", str(SAMPLED1), "--out", str(tmp_path), "--native-pty", "--scheme", "paper")
     assert r.returncode == 2 and "sampled scheme only" in r.stderr
+
+
+def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    import shutil
+    from host import qemu
+    from host.build import export_tree
+    from host.transport import open_url
+    cfg = load(SAMPLED1)
+    report = export_tree(cfg, tmp_path / "tree")
+    assert report["size"]["text"] > report["flash_bytes"] and report["size"]["bss"] >= report["ram_bytes"]
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(tmp_path / "tree", moved, ignore=shutil.ignore_patterns("build"))
+    subprocess.run(["make", "-s", "-C", str(moved)], check=True, capture_output=True)
+    with qemu.launch(moved / "build" / "hemsmc.elf") as q:
+        port = open_url(q.url, timeout=1.0)
+        try:
+            hello = RemoteController(Link(port, 1.0, 2), cfg, "tree").hello
+        finally:
+            port.close()
+    assert hello.dac_bits == 8 and hello.real_size == 4 and not hello.has_plant
