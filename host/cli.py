@@ -36,6 +36,22 @@ def _add_scheme(p: argparse.ArgumentParser) -> None:
                         "(default: simulation.scheme of the config)")
 
 
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    """--config, --set, --scheme, --out, --no-figures: the arguments of every closed-loop run."""
+    _add_config(p)
+    _add_scheme(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+
+
+def _run_engine(args, engine, scheme=None) -> dict:
+    from .run import run_to_dir
+    metrics = run_to_dir(_load(args), engine, Path(args.out), scheme or args.scheme,
+                         figures=not args.no_figures)
+    _summary(metrics, Path(args.out))
+    return metrics
+
+
 def _add_engine(p: argparse.ArgumentParser) -> None:
     p.add_argument("--engine", choices=("numpy", "native"), default="numpy",
                    help="numpy reference, or the generated C compiled for this host (default: numpy)")
@@ -47,10 +63,7 @@ def _load(args) -> config_mod.Config:
 
 def cmd_simulate(args) -> int:
     from .engines import ReferenceEngine
-    from .run import run_to_dir
-    cfg = _load(args)
-    metrics = run_to_dir(cfg, ReferenceEngine(), Path(args.out), args.scheme, figures=not args.no_figures)
-    _summary(metrics, Path(args.out))
+    _run_engine(args, ReferenceEngine())
     return 0
 
 
@@ -91,25 +104,18 @@ def cmd_generate(args) -> int:
 
 def cmd_run(args) -> int:
     from .engines import NativeEngine
-    from .run import run_to_dir
-    cfg = _load(args)
-    metrics = run_to_dir(cfg, NativeEngine(), Path(args.out), args.scheme, figures=not args.no_figures)
-    _summary(metrics, Path(args.out))
+    _run_engine(args, NativeEngine())
     return 0
 
 
 def cmd_hil(args) -> int:
     from .hil import HilEngine
-    from .run import run_to_dir
-    cfg = _load(args)
     scheme = args.scheme or "sampled"
     if scheme != "sampled":
         raise UsageError(f"--scheme {scheme}: a HIL session runs the sampled scheme only (a target cannot "
                          f"iterate on the plant); the paper scheme is for simulate and run")
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
-    engine = HilEngine(mode, args.port)
-    metrics = run_to_dir(cfg, engine, Path(args.out), scheme, figures=not args.no_figures)
-    _summary(metrics, Path(args.out))
+    metrics = _run_engine(args, HilEngine(mode, args.port), scheme)
     link = metrics.get("link", {})
     print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
     return 0
@@ -209,10 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="closed loop on the numpy reference: log, metrics, figures")
-    _add_config(p)
-    _add_scheme(p)
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_run_args(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("generate", help="render the C99 firmware core for a config")
@@ -228,22 +231,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("run", help="native closed loop: generate, compile (cached), run; log, metrics, figures")
-    _add_config(p)
-    _add_scheme(p)
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_run_args(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("hil", help="HIL session: the firmware's controller on a target, the plant here")
-    _add_config(p)
-    _add_scheme(p)
-    p.add_argument("--out", required=True, help="output directory")
+    _add_run_args(p)
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", metavar="URL",
                        help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
     where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
