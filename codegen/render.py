@@ -14,7 +14,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from .config import Config
+from .config import Config, dac_field
 from .model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
 from .tables import CoreTables, choose_core_tables
 
@@ -77,8 +77,7 @@ def plant_context(cfg: Config) -> dict:
     n = model.nodes
     return dict(n=n.count, n_Fc=n.Fc_axis.size, n_EI=n.EI_axis.size, Fc=n.Fc, EI=n.E_I, weight=n.weight,
                 init_plus=init.x_plus, init_minus=init.x_minus,
-                dac_field=cfg.dac.field_min + (cfg.dac.field_max - cfg.dac.field_min)
-                * np.arange(2 ** cfg.dac.bits + 1) / 2 ** cfg.dac.bits,
+                dac_field=dac_field(cfg, np.arange(cfg.dac_levels)),
                 slope=slope, offset=offset, gamma=cfg.material.gamma, tau=cfg.material.tau,
                 h=cfg.simulation.h, a=cfg.a, b=cfg.b, strain=strain_coefficients(cfg.material),
                 fp_max_iter=cfg.simulation.fixed_point_max_iter, fp_tol=cfg.simulation.fixed_point_tol)

@@ -14,6 +14,7 @@ against it, and it is checked against the HEM reference.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -178,7 +179,6 @@ def study_codes(cfg: Config, cycles: int = 2) -> np.ndarray:
 def choose_core_tables(cfg: Config) -> CoreTables:
     """The core's tables at firmware.n_Fc, or the fewest Fc nodes meeting firmware.accuracy; checked
     against the flash and RAM budgets."""
-    import dataclasses
     ref_cfg = cfg.replace(densities=perturbed_densities(cfg),
                           inverse=dataclasses.replace(cfg.inverse, Fc_median_error=0.0, sigma_c_error=0.0,
                                                       sigma_I_error=0.0))

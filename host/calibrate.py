@@ -2,7 +2,7 @@
 
 Run with a guess of e_max, measure b * max|e| over the whole run, and run again
 with that value (plus a margin) until the measured bound is under the e_max the
-run used. Every iteration is reported.
+run used. Every iteration is reported; out_dir keeps the last run (log and metrics).
 """
 from __future__ import annotations
 
@@ -33,6 +33,5 @@ def calibrate_e_max(cfg: Config, engine, out_dir: Path,
         if held:
             break
         e_max = measured * (1.0 + margin)
-    result = dict(converged=iterations[-1]["held"], e_max=iterations[-1]["e_max"], margin=margin,
-                  iterations=iterations)
-    return result
+    return dict(converged=iterations[-1]["held"], e_max=iterations[-1]["e_max"], margin=margin,
+                iterations=iterations, metrics=metrics)

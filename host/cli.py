@@ -178,11 +178,14 @@ def cmd_plot(args) -> int:
 def cmd_calibrate(args) -> int:
     from .calibrate import calibrate_e_max
     from .engines import ENGINES
+    from .plots import plot_run
     cfg = _load(args)
     out = Path(args.out)
     result = calibrate_e_max(cfg, ENGINES[args.engine](), out, args.scheme, margin=args.margin,
                              max_iter=args.max_iter, start=args.start)
+    result.pop("metrics")
     (out / "calibration.json").write_text(json.dumps(result, indent=2) + "\n")
+    plot_run(out)
     print(f"e_max = {result['e_max']:.6g} after {len(result['iterations'])} iteration(s)"
           f"{'' if result['converged'] else ' (NOT converged)'}; see {out / 'calibration.json'}")
     return 0 if result["converged"] else 1

@@ -46,7 +46,7 @@ class NativeEngine:
         sim, n = cfg.simulation, cfg.simulation.control_period
         stats = RunStats()
         with native_pty(binary, timeout=cfg.link.timeout) as (port, proc):
-            link = Link(port, max(cfg.link.timeout, 5.0), cfg.link.retries, frame_max(cfg))
+            link = Link(port, cfg.link.timeout, cfg.link.retries, frame_max(cfg))
             try:
                 native = NativeSimulation(link, cfg)
                 native.start(scheme, reference_strain(cfg, 0.0)[0])

@@ -22,6 +22,7 @@ from codegen.config import Config, load
 
 from .calibrate import calibrate_e_max
 from .log import dac_half_level_strain
+from .plots import plot_run
 from .run import run_to_dir
 
 HOST_FLASH_BUDGET = 64 << 20
@@ -51,9 +52,11 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
         cfg = load(path, overrides)
         report(f"== {case}_paper: calibrating e_max from {cfg.controller.e_max:g}")
         cal = calibrate_e_max(cfg, engine, out / f"{case}_paper", "paper", report=report)
-        summary["calibration"][case] = cal
+        summary["calibration"][case] = {k: v for k, v in cal.items() if k != "metrics"}
+        summary["runs"][f"{case}_paper"] = _row(cal["metrics"])      # the last calibration run
+        plot_run(out / f"{case}_paper")
+        report(_line(cal["metrics"]))
         tuned = _with(cfg, controller=dict(e_max=cal["e_max"]))
-        record(f"{case}_paper", tuned, "paper")
         record(f"{case}_sampled_law21", tuned, "sampled")
         record(f"{case}_sampled_discrete", _with(tuned, controller=dict(law="discrete")), "sampled")
 

@@ -1,7 +1,7 @@
 """One closed-loop run into a directory: log.csv as it goes, then metrics.json and figures.
 
 The same function serves every engine (numpy reference, native build, target
-over a serial link): only the controller object differs.
+over a serial link): only the engine differs.
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from .progress import Progress
 
 
 def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
-               figures: bool = True, extra_metrics: dict | None = None) -> dict:
+               figures: bool = True) -> dict:
     """Run `engine` (host/engines.py), log and report; returns the metrics.
     A failing run leaves its partial log.csv."""
     scheme = scheme or cfg.simulation.scheme
@@ -33,7 +33,6 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
         metrics["link"] = link
     if hasattr(engine, "report"):
         metrics.update(engine.report(stats))
-    metrics.update(extra_metrics or {})
     write_metrics(out_dir / "metrics.json", metrics)
     if figures:
         plot_run(out_dir)
