@@ -49,7 +49,7 @@ def plot_run(run_dir: Path) -> list[Path]:
         ax.axhline(-bound, color="k", ls="--", lw=0.8)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("e (µε)")
-    ax.legend(loc="upper right")
+    ax.legend(loc="lower right")
     paths.append(_save(fig, run_dir / FIGURES[2], title))
 
     fig, ax = plt.subplots(figsize=(8, 4))
