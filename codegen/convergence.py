@@ -31,6 +31,18 @@ def forward_error(cfg: Config, n_Fc: int, n_EI: int, reference: np.ndarray, fiel
     return float(np.max(np.abs(eps - reference)) / np.max(np.abs(reference)))
 
 
+def first_meeting(candidates, error_of, accuracy: float):
+    """Walk `candidates` in order and stop at the first whose error_of(n) <= accuracy.
+    Returns (that candidate or None, [(n, error), ...] of every one tried)."""
+    study = []
+    for n in candidates:
+        err = error_of(n)
+        study.append((n, err))
+        if err <= accuracy:
+            return n, study
+    return None, study
+
+
 @dataclass(frozen=True)
 class Choice:
     n_Fc: int
@@ -47,18 +59,13 @@ def choose_node_counts(cfg: Config, accuracy: float, counts=DEFAULT_COUNTS, refe
     fields = test_excitation(cfg.simulation.h, cycles)
     ref_model = plant_model(cfg, reference_count, reference_count)
     reference, _ = ref_model.forward(fields, cfg.simulation.h, ref_model.initial_state(cfg.initial.state))
-    study = {"Fc": [], "EI": []}
-    picked = {}
+    study, picked = {}, {}
     for axis in ("Fc", "EI"):
-        for n in counts:
+        def error_of(n, axis=axis):
             pair = (n, reference_count) if axis == "Fc" else (reference_count, n)
-            err = forward_error(cfg, *pair, reference, fields)
-            study[axis].append((n, err))
-            if err <= accuracy / 2:
-                picked[axis] = n
-                break
-        else:
-            picked[axis] = counts[-1]
+            return forward_error(cfg, *pair, reference, fields)
+        n, study[axis] = first_meeting(counts, error_of, accuracy / 2)
+        picked[axis] = counts[-1] if n is None else n
     n_Fc, n_EI = picked["Fc"], picked["EI"]
     err = forward_error(cfg, n_Fc, n_EI, reference, fields)
     while err > accuracy and (n_Fc < counts[-1] or n_EI < counts[-1]):

@@ -22,6 +22,7 @@ import numpy as np
 
 from .config import Config, ConfigError, dac_code_range, dac_field
 from .control import LawParams
+from .convergence import first_meeting, test_excitation
 from .inverse import HemPeriod
 from .model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
                     plant_model, prepared_state, strain_coefficients, strain_from_fractions,
@@ -169,11 +170,11 @@ def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: 
 
 
 def study_codes(cfg: Config, cycles: int = 2) -> np.ndarray:
-    """Two cycles of a full sweep of the search range at 10 Hz, one DAC code per control period."""
+    """The convergence study's excitation swept over the search range, one DAC code per control period."""
     lo, hi = dac_code_range(cfg)
     T = cfg.simulation.h * cfg.simulation.control_period
-    t = T * np.arange(int(round(cycles / 10.0 / T)))
-    return np.round(lo + (hi - lo) * 0.5 * (1 - np.cos(2 * np.pi * 10.0 * t))).astype(int)
+    sweep = test_excitation(T, cycles, peak=1.0)             # 0 .. 1
+    return np.round(lo + (hi - lo) * sweep).astype(int)
 
 
 def choose_core_tables(cfg: Config) -> CoreTables:
@@ -186,18 +187,19 @@ def choose_core_tables(cfg: Config) -> CoreTables:
     codes = study_codes(cfg)
     ppp = cfg.quadrature.points_per_panel
     candidates = [cfg.firmware.n_Fc] if cfg.firmware.n_Fc else [n for n in FC_CANDIDATES if n % ppp == 0]
-    study = []
-    for n in candidates:
-        tables = build_core_tables(cfg, n)
-        err = core_forward_error(cfg, tables, plant, codes)
-        study.append((n, err))
-        if err <= cfg.firmware.accuracy or cfg.firmware.n_Fc:
-            break
-    else:
+    built = {}
+
+    def error_of(n):
+        built[n] = build_core_tables(cfg, n)
+        return core_forward_error(cfg, built[n], plant, codes)
+
+    # an explicit firmware.n_Fc is taken whatever its error (reported)
+    n, study = first_meeting(candidates, error_of, math.inf if cfg.firmware.n_Fc else cfg.firmware.accuracy)
+    if n is None:
         raise ConfigError(f"firmware.accuracy = {cfg.firmware.accuracy:g}: not met by up to "
                           f"{candidates[-1]} Fc nodes (best {min(e for _, e in study):.3g}); "
                           f"allowed: a larger accuracy or an explicit firmware.n_Fc")
-    tables = dataclasses.replace(tables, forward_error=err, study=study)
+    tables = dataclasses.replace(built[n], forward_error=study[-1][1], study=study)
     real = 4 if cfg.firmware.real == "float" else 8
     check_budgets(cfg, tables, real)
     return tables

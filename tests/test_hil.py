@@ -50,6 +50,12 @@ def test_qemu_session_matches_the_native_run(path, cache, tmp_path):
     assert 1_000 < metrics["update_instructions_mean"] < 1_000_000
     assert not _qemu_left(engine.image.binary)
     hil = read_log(tmp_path / "qemu" / "log.csv")
+    # the host build on a pty: the same session, another transport, the same trajectory
+    pty = run_to_dir(cfg, HilEngine("native-pty", cache=cache), tmp_path / "pty", "sampled", figures=False)
+    assert pty["control_updates"] == 500
+    pty_log = read_log(tmp_path / "pty" / "log.csv")
+    np.testing.assert_array_equal(pty_log["dac_code"], hil["dac_code"])
+    np.testing.assert_array_equal(pty_log["eps"], hil["eps"])
     native = _rows(NativeEngine(cache), cfg)
     # same float core on an M4 and on x86 (IEEE single, no contraction), plants equal to 1e-12
     assert np.mean(hil["dac_code"] == native["dac_code"]) > 0.99
