@@ -170,3 +170,27 @@ def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
         finally:
             port.close()
     assert hello.dac_bits == 8 and hello.real_size == 4 and not hello.has_plant
+
+
+def test_ctrl_c_leaves_no_qemu_behind(tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    import os
+    import signal
+    import sys
+    env = dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache"))
+    cfg = load(SAMPLED1)
+    elf = build(cfg, "mps2-an386", tmp_path / "cache").binary      # built before, so the session starts at once
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "hil", "--qemu", "--config", str(SAMPLED1),
+                             "--out", str(tmp_path / "run"), "--no-figures"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "run" / "log.csv").exists() or (tmp_path / "run" / "log.csv").stat().st_size < 2000:
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    assert _qemu_left(elf)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert not _qemu_left(elf)
+    assert read_log(tmp_path / "run" / "log.csv")["t"].size > 0
