@@ -1,4 +1,5 @@
 """HIL sessions with the real pieces: QEMU's Cortex-M4F and the host build on a pty."""
+import contextlib
 import subprocess
 import time
 
@@ -111,19 +112,17 @@ def _safe_frames(port, seconds):
 def test_firmware_drives_the_safe_code_on_silence(target, cache):
     require_tool("cc")
     cfg = load(SAMPLED1, "link.safe_timeout=0.05")
-    if target == "qemu":
-        require_tool("arm-none-eabi-gcc")
-        require_tool("qemu-system-arm")
-        from host import qemu
-        from host.transport import open_url
-        elf = build(cfg, "mps2-an386", cache).binary
-        ctx = qemu.launch(elf)
-        q = ctx.__enter__()
-        port = open_url(q.url, timeout=1.0)
-    else:
-        ctx = native_pty(build(cfg, "host", cache).binary)
-        port, _ = ctx.__enter__()
-    try:
+    with contextlib.ExitStack() as stack:
+        if target == "qemu":
+            require_tool("arm-none-eabi-gcc")
+            require_tool("qemu-system-arm")
+            from host import qemu
+            from host.transport import open_url
+            q = stack.enter_context(qemu.launch(build(cfg, "mps2-an386", cache).binary))
+            port = open_url(q.url, timeout=1.0)
+            stack.callback(port.close)
+        else:
+            port, _ = stack.enter_context(native_pty(build(cfg, "host", cache).binary))
         link = Link(port, 1.0, 2)
         ctrl = RemoteController(link, cfg, target)
         assert _safe_frames(port, 0.3) == []            # no update yet: nothing to make safe
@@ -132,17 +131,18 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
         safe = _safe_frames(port, 1.5)
         assert len(safe) == 1 and safe[0][2] == 1       # reported once, reason: silence
         # rejected input is never fed to the model: an error, and the state is unchanged
-        with pytest.raises(LinkError, match="rejected"):
-            ctrl.update(Measurement(0.0, float("nan"), 3e-4, 0.0))
-        again = ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0), commit=False)
-        assert again.code == ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0), commit=False).code
+        probe = Measurement(1e-3, 3.1e-4, 3e-4, 1e-3)
+        before = ctrl.update(probe, commit=False)
+        for bad in (Measurement(0.0, float("nan"), 3e-4, 0.0), Measurement(0.0, 3e-4, float("inf"), 0.0),
+                    Measurement(0.0, 0.5, 3e-4, 0.0)):
+            with pytest.raises(LinkError, match="rejected"):
+                ctrl.update(bad)
+        after = ctrl.update(probe, commit=False)
+        assert (after.code, after.u, after.s, after.eps_mat_est) == (before.code, before.u, before.s,
+                                                                      before.eps_mat_est)
         # a committed update leaves the safe state; the next silence is reported again
         ctrl.update(Measurement(1e-3, 3e-4, 3e-4, 0.0))
         assert len(_safe_frames(port, 1.5)) == 1
-    finally:
-        if target == "qemu":
-            port.close()
-        ctx.__exit__(None, None, None)
 
 
 def test_hil_rejects_the_paper_scheme(tmp_path):
