@@ -163,6 +163,11 @@ def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
     moved = tmp_path / "elsewhere"
     shutil.copytree(tmp_path / "tree", moved, ignore=shutil.ignore_patterns("build"))
     subprocess.run(["make", "-s", "-C", str(moved)], check=True, capture_output=True)
+    symbols = subprocess.run(["arm-none-eabi-nm", str(moved / "build" / "hemsmc.elf")], capture_output=True,
+                             text=True, check=True).stdout.split()
+    # the whole float image: no double helpers, no allocation, no stdio
+    assert "hemsmc_update" in symbols
+    assert not [s for s in symbols if s.startswith("__aeabi_d") or s in ("malloc", "printf", "free")]
     with qemu.launch(moved / "build" / "hemsmc.elf") as q:
         port = open_url(q.url, timeout=1.0)
         try:
