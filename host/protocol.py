@@ -18,6 +18,8 @@ HELLO_ACK, RESPONSE, SIM_ACK, SIM_ROWS = 0x81, 0x82, 0x83, 0x84
 SAFE, ERROR = 0x90, 0xFF
 REPLY_TO = {HELLO: HELLO_ACK, UPDATE: RESPONSE, SIM_START: SIM_ACK, SIM_PERIOD: SIM_ROWS}
 
+SAFE_SILENCE = 1          # SAFE reason: no valid frame within link.safe_timeout
+
 ERRORS = {1: "unknown message type", 2: "bad length", 3: "input rejected (NaN, inf or out of range)",
           4: "unsupported on this target"}
 MAX_PAYLOAD = 4096

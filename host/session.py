@@ -62,6 +62,7 @@ class Link:
         self.stats = LinkStats()
         self.seq = random.randrange(256)
         self.pending: list[bytes] = []
+        self.last_safe: bytes | None = None
 
     def request(self, msg_type: int, body: bytes = b"") -> bytes:
         """Send a request and return the body of its answer."""
@@ -82,7 +83,14 @@ class Link:
         raise TargetLost(f"no answer to message 0x{msg_type:02x} after {self.retries + 1} tries of "
                          f"{self.timeout:g} s (link.timeout, link.retries)")
 
-    def _await(self, want: int, deadline: float) -> bytes | None:
+    def listen(self, seconds: float) -> int:
+        """Read unasked frames for `seconds`; returns the SAFE reports among them (also in stats),
+        including any that arrived with the answer to the last request."""
+        before = self.stats.safe_reports
+        self._await(None, time.perf_counter() + seconds)
+        return self.stats.safe_reports - before
+
+    def _await(self, want: int | None, deadline: float) -> bytes | None:
         while True:
             while self.pending:
                 payload = self.pending.pop(0)
@@ -99,11 +107,12 @@ class Link:
                 self.stats.crc_errors = self.decoder.stats.frames_bad
                 self.stats.bytes_discarded = self.decoder.stats.bytes_discarded
 
-    def _classify(self, payload: bytes, want: int) -> bytes | None:
+    def _classify(self, payload: bytes, want: int | None) -> bytes | None:
         self.stats.frames_received += 1
         msg_type, seq, body = payload[0], payload[1], payload[2:]
         if msg_type == P.SAFE:
             self.stats.safe_reports += 1
+            self.last_safe = body            # reason u8, bad frames seen by the target u32
             return None
         if seq != self.seq:
             self.stats.stale_frames += 1

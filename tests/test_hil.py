@@ -98,20 +98,12 @@ def test_hello_refuses_firmware_of_another_config(cache):
         assert RemoteController(link, load(SAMPLED1), "x").hello.real_size == 4
 
 
-def _safe_frames(port, seconds):
-    dec = P.FrameDecoder()
-    end = time.monotonic() + seconds
-    frames = []
-    while time.monotonic() < end:
-        port.timeout = 0.05
-        frames += dec.feed(port.read(256))
-    return [f for f in frames if f[0] == P.SAFE]
-
-
 @pytest.mark.parametrize("target", ["native-pty", "qemu"])
 def test_firmware_drives_the_safe_code_on_silence(target, cache):
     require_tool("cc")
-    cfg = load(SAMPLED1, "link.safe_timeout=0.05")
+    # QEMU's clock is virtual: 2^0 ns per instruction, and a polling loop of MMIO reads runs at only
+    # tens of MIPS on a loaded host, so its silence is set in instructions (5 ms = 5e6)
+    cfg = load(SAMPLED1, f"link.safe_timeout={0.005 if target == 'qemu' else 0.05}")
     with contextlib.ExitStack() as stack:
         if target == "qemu":
             require_tool("arm-none-eabi-gcc")
@@ -125,11 +117,11 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
             port, _ = stack.enter_context(native_pty(build(cfg, "host", cache).binary))
         link = Link(port, 1.0, 2)
         ctrl = RemoteController(link, cfg, target)
-        assert _safe_frames(port, 0.3) == []            # no update yet: nothing to make safe
+        assert link.listen(0.3) == 0                     # no update yet: nothing to make safe
         r = ctrl.update(Measurement(0.0, 3e-4, 3e-4, 0.0))
         assert r.code != ctrl.hello.safe_code
-        safe = _safe_frames(port, 1.5)
-        assert len(safe) == 1 and safe[0][2] == 1       # reported once, reason: silence
+        assert link.listen(3.0) == 1                     # reported once
+        assert link.stats.safe_reports == 1 and link.last_safe[0] == P.SAFE_SILENCE
         # rejected input is never fed to the model: an error, and the state is unchanged
         probe = Measurement(1e-3, 3.1e-4, 3e-4, 1e-3)
         before = ctrl.update(probe, commit=False)
@@ -142,7 +134,8 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
                                                                       before.eps_mat_est)
         # a committed update leaves the safe state; the next silence is reported again
         ctrl.update(Measurement(1e-3, 3e-4, 3e-4, 0.0))
-        assert len(_safe_frames(port, 1.5)) == 1
+        link.listen(3.0)
+        assert link.stats.safe_reports == 2
 
 
 def test_hil_rejects_the_paper_scheme(tmp_path):
