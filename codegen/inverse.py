@@ -33,7 +33,6 @@ class HemPeriod:
 
     def __init__(self, model: HemModel, cfg: Config):
         self.model, self.cfg = model, cfg
-        self.nodes = model.nodes
 
     def advance(self, state: PhaseFractions, code: int) -> PhaseFractions:
         sim = self.cfg.simulation

@@ -50,9 +50,10 @@ def activation_energy(F, Fc):
     return (1.0 - ratio) ** 2 * Fc * 0.25
 
 
-def transition_rates(mat: Material, E_eff, Fc) -> np.ndarray:
-    """p_ab (eq. 2) for RATE_PAIRS at effective fields E_eff and coercive forces Fc, shape (4, n)  [1/s]."""
-    slope, offset = switching_force_coefficients(mat)
+def transition_rates(mat: Material, E_eff, Fc, force=None) -> np.ndarray:
+    """p_ab (eq. 2) for RATE_PAIRS at effective fields E_eff and coercive forces Fc, shape (4, n)  [1/s].
+    `force`: switching_force_coefficients(mat), when the caller keeps them."""
+    slope, offset = force if force is not None else switching_force_coefficients(mat)
     F = slope[:, None] * np.asarray(E_eff, dtype=float)[None, :] + offset[:, None]
     return np.exp(-mat.gamma * activation_energy(F, np.asarray(Fc, dtype=float)[None, :])) / mat.tau
 
@@ -102,10 +103,13 @@ class HemModel:
     def __init__(self, mat: Material, nodes: Nodes):
         self.material = mat
         self.nodes = nodes
+        # constants of the hot path, computed once
+        self.force = switching_force_coefficients(mat)
+        self.strain_k = strain_coefficients(mat)
 
     def rates(self, E: float) -> np.ndarray:
         """Transition rates p_ab (eq. 2) for RATE_PAIRS at every node, shape (4, n)  [1/s]."""
-        return transition_rates(self.material, E + self.nodes.E_I, self.nodes.Fc)
+        return transition_rates(self.material, E + self.nodes.E_I, self.nodes.Fc, self.force)
 
     def step_map(self, E: float, h: float):
         """Affine map (M, c) of one implicit Euler step of (1) with field E: x_new = M x + c."""
@@ -122,7 +126,7 @@ class HemModel:
     # --- macroscopic strain --------------------------------------------------
     def strain(self, state: PhaseFractions, E: float) -> float:
         """eps_mat(E) = s^E sigma0 + d(E) E + eps_irr(E) (eqs. 5, 7, 8)."""
-        return strain_from_fractions(strain_coefficients(self.material), self.nodes.weight, state, E)
+        return strain_from_fractions(self.strain_k, self.nodes.weight, state, E)
 
     def initial_state(self, kind: str = "virgin") -> PhaseFractions:
         """Virgin state: x+ = 1 where E_I > 0, x- = 1 where E_I < 0, half each at E_I = 0."""

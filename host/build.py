@@ -55,6 +55,11 @@ def find_compiler(target: str) -> str:
     return path
 
 
+def mcu_extra_flags(cfg: Config) -> str:
+    """Warnings the board Makefile adds for this config (the float-only ones)."""
+    return " ".join(FLOAT_WARNINGS if cfg.firmware.real == "float" else [])
+
+
 def frame_max(cfg: Config) -> int:
     """Largest payload of the host build: a SIM_ROWS frame."""
     return 64 + 16 * cfg.simulation.control_period
@@ -118,9 +123,8 @@ def _compile_mcu(cfg: Config, directory: Path) -> None:
     board = FIRMWARE_DIR / "boards" / "mps2-an386"
     srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c",
                                     *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])
-    extra = " ".join(FLOAT_WARNINGS if cfg.firmware.real == "float" else [])
     cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc", f"SRCS={srcs}",
-           f"INC={directory / 'gen'} {FIRMWARE_DIR}", f"EXTRA_CFLAGS={extra}"]
+           f"INC={directory / 'gen'} {FIRMWARE_DIR}", f"EXTRA_CFLAGS={mcu_extra_flags(cfg)}"]
     _run(cmd, directory)
 
 
@@ -157,8 +161,8 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("echo_test.c"))
-    extra = " ".join(FLOAT_WARNINGS if cfg.firmware.real == "float" else [])
-    (out_dir / "Makefile").write_text(TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=extra))
+    makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg))
+    (out_dir / "Makefile").write_text(makefile)
     report = dict(gen.report)
     if shutil.which("arm-none-eabi-gcc") and shutil.which("make"):
         _run(["make", "-s"], out_dir)

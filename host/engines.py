@@ -16,7 +16,7 @@ from codegen.control import ReferenceController
 from codegen.simulate import RunStats, reference_strain, run
 
 from .build import build, frame_max
-from .session import Link, LinkError, NativeSimulation, TargetLost
+from .session import Link, LinkError, NativeSimulation, explain_failure
 from .transport import native_pty
 
 
@@ -38,11 +38,11 @@ class NativeEngine:
         self.link_stats = None
 
     def prepare(self, cfg: Config) -> Path:
-        """Generate and compile (cached): not part of the timed run."""
+        """Generate and compile (cached by hash): not part of the timed run."""
         return build(cfg, "host", self.cache).binary
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
-        binary = self.prepare(cfg)
+        binary = self.prepare(cfg)          # a cache hit after run_to_dir's prepare
         sim, n = cfg.simulation, cfg.simulation.control_period
         stats = RunStats()
         with native_pty(binary, timeout=cfg.link.timeout) as (port, proc):
@@ -61,11 +61,7 @@ class NativeEngine:
                     if progress:
                         progress(k + n, sim.steps)
             except LinkError as exc:
-                if proc.poll() is not None:
-                    err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
-                    raise TargetLost(f"native process exited with status {proc.returncode}"
-                                     f"{': ' + err if err else ''}") from exc
-                raise
+                raise explain_failure(exc, proc) from exc
             finally:
                 self.link_stats = link.stats.summary()
         return stats

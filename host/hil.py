@@ -15,7 +15,7 @@ from codegen.config import Config
 from codegen.simulate import Plant, RunStats, run
 
 from .build import BuildError, build
-from .session import Link, LinkError, RemoteController, TargetLost
+from .session import Link, LinkError, RemoteController, explain_failure
 from .transport import native_pty, open_url
 
 
@@ -33,6 +33,7 @@ class HilEngine:
         self.image = None
 
     def prepare(self, cfg: Config) -> None:
+        """Build (cached by hash) the image for cfg; nothing to build for a real port."""
         if self.mode == "qemu":
             self.image = build(cfg, "mps2-an386", self.cache)
         elif self.mode == "native-pty":
@@ -64,17 +65,14 @@ class HilEngine:
         if scheme != "sampled":
             raise ValueError(f"scheme {scheme!r}: a HIL session runs the sampled scheme only "
                              f"(the paper's implicit scheme iterates on the plant; use simulate or run)")
-        if self.image is None and self.mode != "port":
-            self.prepare(cfg)
+        self.prepare(cfg)                   # a cache hit after run_to_dir's prepare
         with self._port(cfg) as (port, proc):
             link = Link(self.wrap(port) if self.wrap else port, cfg.link.timeout, cfg.link.retries)
             try:
                 controller = RemoteController(link, cfg, self.name)
                 return run(cfg, controller, on_row, scheme="sampled", plant=Plant(cfg), progress=progress)
             except LinkError as exc:
-                if proc is not None and proc.poll() is not None:
-                    raise TargetLost(f"target process exited with status {proc.returncode}") from exc
-                raise
+                raise explain_failure(exc, proc) from exc
             finally:
                 self.link_stats = link.stats.summary()
 

@@ -18,6 +18,8 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 
+from .transport import stop_process
+
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
@@ -53,20 +55,6 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """Terminate, then kill: never leave a QEMU behind, even on a second Ctrl-C."""
-    try:
-        if process.poll() is None:
-            process.terminate()
-            process.wait(timeout=2)
-    except subprocess.TimeoutExpired:
-        pass
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
 
 
 def _wait_listening(process: subprocess.Popen, port: int, timeout: float) -> bool | None:
@@ -119,7 +107,7 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
                 yield QemuProcess(f"socket://127.0.0.1:{port}", process, command)
                 return
         finally:
-            _stop(process)
+            stop_process(process)
         log.seek(0)
         output = log.read().decode(errors="replace").strip()
     what = (f"did not listen on port {port} within {timeout} s" if listening is None

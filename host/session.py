@@ -32,6 +32,16 @@ class ConfigMismatch(LinkError):
     """The firmware was built from another config, or is otherwise not what the host expects."""
 
 
+def explain_failure(exc: LinkError, proc) -> LinkError:
+    """A link failure, or TargetLost naming the exit status (and stderr) when the target process died."""
+    if proc is None or proc.poll() is None:
+        return exc
+    err = proc.stderr.read().decode(errors="replace").strip() if proc.stderr else ""
+    lost = TargetLost(f"target process exited with status {proc.returncode}{': ' + err if err else ''}")
+    lost.__cause__ = exc
+    return lost
+
+
 @dataclass
 class LinkStats:
     requests: int = 0

@@ -23,12 +23,15 @@ def open_url(url: str, baud: int = 115200, timeout: float = 1.0):
 
 
 def stop_process(proc: subprocess.Popen, grace: float = 2.0) -> None:
-    """Terminate, then kill: nothing is left running."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(grace)
-        except subprocess.TimeoutExpired:
+    """Terminate, then kill: nothing is left running, even when a second Ctrl-C cuts the wait short."""
+    try:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if proc.poll() is None:
             proc.kill()
             proc.wait()
 

@@ -12,6 +12,7 @@ from codegen.simulate import run
 from codegen.tables import TableModel, choose_core_tables
 from host.build import BuildError, build, warning_flags
 from host.engines import NativeEngine
+from host.session import TargetLost
 from helpers import CASE1, CASE2, load
 from native import compile_driver, drive, generate_to, have
 from tools import require_tool
@@ -270,7 +271,7 @@ def test_native_crash_keeps_the_partial_log(tmp_path, monkeypatch):
     wrapper.write_text(f"#!/bin/sh\ndd bs=1 count=3000 2>/dev/null | {real}\nexit 3\n")
     wrapper.chmod(0o755)
     monkeypatch.setattr(engines.NativeEngine, "prepare", lambda self, cfg: wrapper)
-    with pytest.raises(engines.TargetLost, match="exited with status 3|no answer"):
+    with pytest.raises(TargetLost, match="exited with status 3|no answer"):
         run_to_dir(cfg, engines.NativeEngine(), tmp_path / "run", "sampled")
     log = read_log(tmp_path / "run" / "log.csv")
     assert 100 <= log["t"].size < 5000 and log["t"].size % 10 == 0
