@@ -56,7 +56,7 @@ def main() -> None:
 
     t_upd = per_call(update, 300)
     print(f"control update (law + bisection inverse, {ctrl.inverse.max_evaluations} trials max, "
-          f"{ctrl.model.nodes.count} nodes): {t_upd * 1e6:.1f} us")
+          f"{cfg.quadrature.n_Fc * cfg.quadrature.n_EI} nodes): {t_upd * 1e6:.1f} us")
 
     for scheme in ("paper", "sampled"):
         start = time.perf_counter()
