@@ -19,15 +19,14 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from codegen import config, render  # noqa: E402
-from codegen.control import Measurement, ReferenceController  # noqa: E402
-from codegen.simulate import reference_strain  # noqa: E402
-from codegen.tables import TableModel, choose_core_tables  # noqa: E402
-from firmware import FIRMWARE_DIR  # noqa: E402
-from host.build import warning_flags  # noqa: E402
-from host.engines import NativeEngine, ReferenceEngine  # noqa: E402
+from hemsmc.codegen import config, render
+from hemsmc.codegen.control import Measurement, ReferenceController
+from hemsmc.codegen.simulate import reference_strain
+from hemsmc.codegen.tables import TableModel, choose_core_tables
+from hemsmc.firmware import FIRMWARE_DIR
+from hemsmc.host.build import warning_flags
+from hemsmc.host.engines import NativeEngine, ReferenceEngine
 
 
 def timed_run(engine, cfg, scheme):

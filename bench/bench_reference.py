@@ -14,12 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from codegen import config  # noqa: E402
-from codegen.control import Measurement, ReferenceController  # noqa: E402
-from codegen.model import plant_model, prepared_state  # noqa: E402
-from codegen.simulate import reference_strain, run  # noqa: E402
+from hemsmc.codegen import config
+from hemsmc.codegen.control import Measurement, ReferenceController
+from hemsmc.codegen.model import plant_model, prepared_state
+from hemsmc.codegen.simulate import reference_strain, run
 
 
 def per_call(fn, n: int) -> float:

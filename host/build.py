@@ -16,9 +16,9 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from codegen import render
-from codegen.config import Config
-from firmware import FIRMWARE_DIR
+from hemsmc.codegen import render
+from hemsmc.codegen.config import Config
+from hemsmc.firmware import FIRMWARE_DIR
 
 WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
 FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]

@@ -10,7 +10,7 @@ import dataclasses
 from pathlib import Path
 from typing import Callable
 
-from codegen.config import Config
+from hemsmc.codegen.config import Config
 
 from .run import run_to_dir
 

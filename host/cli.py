@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen import config as config_mod
-from codegen.config import ConfigError
+from hemsmc.codegen import config as config_mod
+from hemsmc.codegen.config import ConfigError
 
 from .build import BuildError
 from .session import LinkError
@@ -78,7 +78,7 @@ def _load_firmware_config(args) -> config_mod.Config:
 
 
 def cmd_generate(args) -> int:
-    from codegen import render
+    from hemsmc.codegen import render
     cfg = _load_firmware_config(args)
     if args.target:
         from .build import export_tree
@@ -122,7 +122,7 @@ def cmd_hil(args) -> int:
 
 
 def cmd_forward(args) -> int:
-    from codegen.model import plant_model, prepared_state
+    from hemsmc.codegen.model import plant_model, prepared_state
     cfg = _load(args)
     if not args.dt > 0:
         raise UsageError(f"--dt {args.dt!r}: must be > 0 (s)")

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from codegen.config import Config
-from codegen.control import ReferenceController
-from codegen.simulate import RunStats, reference_strain, run
+from hemsmc.codegen.config import Config
+from hemsmc.codegen.control import ReferenceController
+from hemsmc.codegen.simulate import RunStats, reference_strain, run
 
 from .build import build, frame_max
 from .session import Link, LinkError, NativeSimulation, explain_failure

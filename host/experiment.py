@@ -18,7 +18,7 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from codegen.config import Config, load
+from hemsmc.codegen.config import Config, load
 
 from .calibrate import calibrate_e_max
 from .log import dac_half_level_strain

@@ -11,8 +11,8 @@ from __future__ import annotations
 from contextlib import contextmanager
 from pathlib import Path
 
-from codegen.config import Config
-from codegen.simulate import Plant, RunStats, run
+from hemsmc.codegen.config import Config
+from hemsmc.codegen.simulate import Plant, RunStats, run
 
 from .build import BuildError, build
 from .session import Link, LinkError, RemoteController, explain_failure

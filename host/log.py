@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.config import Config
-from codegen.simulate import LOG_COLUMNS, RunStats
+from hemsmc.codegen.config import Config
+from hemsmc.codegen.simulate import LOG_COLUMNS, RunStats
 
 
 class LogWriter:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from codegen.config import Config
+from hemsmc.codegen.config import Config
 
 from .log import LogWriter, compute_metrics, read_log, write_metrics
 from .plots import plot_run

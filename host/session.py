@@ -14,8 +14,8 @@ import struct
 import time
 from dataclasses import asdict, dataclass, field
 
-from codegen.config import Config
-from codegen.control import Measurement, Response
+from hemsmc.codegen.config import Config
+from hemsmc.codegen.control import Measurement, Response
 
 from . import protocol as P
 

@@ -1,7 +1,7 @@
 """Shared test helpers: the configs of the repository, loaded with overrides."""
 from pathlib import Path
 
-from codegen import config
+from hemsmc.codegen import config
 
 ROOT = Path(__file__).resolve().parent.parent
 CASE1 = ROOT / "configs" / "paper_case1.toml"

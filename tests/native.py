@@ -6,10 +6,10 @@ import subprocess
 from functools import lru_cache
 from pathlib import Path
 
-from codegen import render
-from codegen.config import Config
-from firmware import FIRMWARE_DIR
-from host.build import warning_flags
+from hemsmc.codegen import render
+from hemsmc.codegen.config import Config
+from hemsmc.firmware import FIRMWARE_DIR
+from hemsmc.host.build import warning_flags
 from tools import require_tool
 
 HERE = Path(__file__).resolve().parent

@@ -1,6 +1,6 @@
 import numpy as np
 
-from codegen.model import plant_model, prepared_state
+from hemsmc.codegen.model import plant_model, prepared_state
 from helpers import CASE1, load
 from test_simulate import hemsmc
 

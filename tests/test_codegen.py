@@ -5,14 +5,14 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen import render
-from codegen.control import Measurement, ReferenceController
-from codegen.model import plant_model, prepared_state
-from codegen.simulate import run
-from codegen.tables import TableModel, choose_core_tables
-from host.build import BuildError, build, warning_flags
-from host.engines import NativeEngine
-from host.session import TargetLost
+from hemsmc.codegen import render
+from hemsmc.codegen.control import Measurement, ReferenceController
+from hemsmc.codegen.model import plant_model, prepared_state
+from hemsmc.codegen.simulate import run
+from hemsmc.codegen.tables import TableModel, choose_core_tables
+from hemsmc.host.build import BuildError, build, warning_flags
+from hemsmc.host.engines import NativeEngine
+from hemsmc.host.session import TargetLost
 from helpers import CASE1, CASE2, load
 from native import compile_driver, drive, generate_to, have
 from tools import require_tool
@@ -90,9 +90,9 @@ def test_tables_match_the_hem_model():
     cfg = load(CASE1, "firmware.n_Fc=8")
     t = choose_core_tables(cfg)
     model = TableModel(t)
-    from codegen.inverse import HemPeriod
-    from codegen.model import HemModel
-    from codegen.tables import core_nodes
+    from hemsmc.codegen.inverse import HemPeriod
+    from hemsmc.codegen.model import HemModel
+    from hemsmc.codegen.tables import core_nodes
     nodes, _ = core_nodes(cfg, 8)
     hem = HemPeriod(HemModel(cfg.material, nodes), cfg)
     s1, s2 = model.initial_state(), hem.initial_state()
@@ -229,7 +229,7 @@ def test_double_closed_loop_matches_numpy(tmp_path, scheme, law):
 
 def test_float_against_double(tmp_path):
     require_tool("cc")
-    from host.log import compute_metrics
+    from hemsmc.host.log import compute_metrics
     runs = {}
     for real in ("float", "double"):
         cfg = load(CASE2, f"firmware.real={real}", "controller.law=discrete")
@@ -261,9 +261,9 @@ def test_failed_compile_keeps_the_output(tmp_path, monkeypatch):
 def test_native_crash_keeps_the_partial_log(tmp_path, monkeypatch):
     """The native process dies mid-run: a clear error, every row so far on disk."""
     require_tool("cc")
-    from host import engines
-    from host.log import read_log
-    from host.run import run_to_dir
+    from hemsmc.host import engines
+    from hemsmc.host.log import read_log
+    from hemsmc.host.run import run_to_dir
     cfg = load(CASE1, "link.timeout=0.2", "link.retries=0")
     real = build(cfg, "host", tmp_path / "cache").binary
     wrapper = tmp_path / "dies.sh"

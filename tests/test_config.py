@@ -2,8 +2,8 @@ import tomllib
 
 import pytest
 
-from codegen import config
-from codegen.config import ConfigError
+from hemsmc.codegen import config
+from hemsmc.codegen.config import ConfigError
 from helpers import CASE1, CASE2, load
 
 

@@ -6,15 +6,15 @@ import time
 import numpy as np
 import pytest
 
-from codegen.control import Measurement
-from host import protocol as P
-from host.build import build
-from host.engines import NativeEngine
-from host.hil import HilEngine
-from host.log import read_log
-from host.run import run_to_dir
-from host.session import ConfigMismatch, Link, LinkError, RemoteController
-from host.transport import FaultyPort, native_pty
+from hemsmc.codegen.control import Measurement
+from hemsmc.host import protocol as P
+from hemsmc.host.build import build
+from hemsmc.host.engines import NativeEngine
+from hemsmc.host.hil import HilEngine
+from hemsmc.host.log import read_log
+from hemsmc.host.run import run_to_dir
+from hemsmc.host.session import ConfigMismatch, Link, LinkError, RemoteController
+from hemsmc.host.transport import FaultyPort, native_pty
 from helpers import ROOT, load
 from test_simulate import hemsmc
 from tools import require_tool
@@ -108,8 +108,8 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
         if target == "qemu":
             require_tool("arm-none-eabi-gcc")
             require_tool("qemu-system-arm")
-            from host import qemu
-            from host.transport import open_url
+            from hemsmc.host import qemu
+            from hemsmc.host.transport import open_url
             q = stack.enter_context(qemu.launch(build(cfg, "mps2-an386", cache).binary))
             port = open_url(q.url, timeout=1.0)
             stack.callback(port.close)
@@ -147,9 +147,9 @@ def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     import shutil
-    from host import qemu
-    from host.build import export_tree
-    from host.transport import open_url
+    from hemsmc.host import qemu
+    from hemsmc.host.build import export_tree
+    from hemsmc.host.transport import open_url
     cfg = load(SAMPLED1)
     report = export_tree(cfg, tmp_path / "tree")
     assert report["size"]["text"] > report["flash_bytes"] and report["size"]["bss"] >= report["ram_bytes"]
@@ -179,7 +179,7 @@ def test_ctrl_c_leaves_no_qemu_behind(tmp_path):
     env = dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache"))
     cfg = load(SAMPLED1)
     elf = build(cfg, "mps2-an386", tmp_path / "cache").binary      # built before, so the session starts at once
-    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "hil", "--qemu", "--config", str(SAMPLED1),
+    proc = subprocess.Popen([sys.executable, "-m", "hemsmc", "hil", "--qemu", "--config", str(SAMPLED1),
                              "--out", str(tmp_path / "run"), "--no-figures"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 30

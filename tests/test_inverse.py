@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from codegen.config import dac_field
-from codegen.inverse import BisectionInverse, HemPeriod
-from codegen.model import plant_model, prepared_state
+from hemsmc.codegen.config import dac_field
+from hemsmc.codegen.inverse import BisectionInverse, HemPeriod
+from hemsmc.codegen.model import plant_model, prepared_state
 from helpers import load
 
 

@@ -5,12 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from codegen.control import ReferenceController
-from codegen.simulate import LOG_COLUMNS, run
-from host.calibrate import calibrate_e_max
-from host.engines import ReferenceEngine
-from host.log import read_log
-from host.plots import FIGURES
+from hemsmc.codegen.control import ReferenceController
+from hemsmc.codegen.simulate import LOG_COLUMNS, run
+from hemsmc.host.calibrate import calibrate_e_max
+from hemsmc.host.engines import ReferenceEngine
+from hemsmc.host.log import read_log
+from hemsmc.host.plots import FIGURES
 from helpers import CASE1, load
 
 METRIC_KEYS = {"a", "b", "e_max", "dac_bits", "steps", "control_updates", "max_rel_err",
@@ -19,7 +19,7 @@ METRIC_KEYS = {"a", "b", "e_max", "dac_bits", "steps", "control_updates", "max_r
 
 
 def hemsmc(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "host.cli", *args], capture_output=True, text=True, **kw)
+    return subprocess.run([sys.executable, "-m", "hemsmc", *args], capture_output=True, text=True, **kw)
 
 
 def test_paper_case1_meets_the_papers_inversion_bound(tmp_path):
@@ -65,7 +65,7 @@ def test_law21_fails_in_the_sampled_loop():
 
 
 def test_a_crash_keeps_the_log_so_far(tmp_path):
-    from host.run import run_to_dir
+    from hemsmc.host.run import run_to_dir
     cfg = load(CASE1, "simulation.steps=400")
 
     class Failing(ReferenceController):
