@@ -21,6 +21,16 @@ static uint8_t wire[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
 static size_t last_wire_len;        /* the last reply, kept to answer a retried request */
 static int last_seq = -1, last_type = -1;
 static int safe = 1;   /* the DAC starts at the safe code and stays there until the first update */
+static uint32_t tx_dropped;   /* frames that did not fit the board's transmit queue */
+
+/* Queue a whole frame or none of it: the UART never makes the firmware wait. */
+static void transmit(const uint8_t *frame, size_t n)
+{
+    if (hemsmc_hal_uart_tx_free() >= n)
+        hemsmc_hal_uart_write(frame, n);
+    else
+        tx_dropped++;
+}
 
 static void put_real(uint8_t *p, hemsmc_real v)
 {
@@ -39,7 +49,7 @@ static void send(uint8_t type, uint8_t seq, size_t body_len)
     reply[0] = type;
     reply[1] = seq;
     last_wire_len = hemsmc_frame_encode(reply, body_len + 2, wire);
-    hemsmc_hal_uart_write(wire, last_wire_len);
+    transmit(wire, last_wire_len);
 }
 
 static void send_error(uint8_t seq, uint8_t error, uint8_t type)
@@ -161,7 +171,7 @@ static void handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
     if (seq == last_seq && type == last_type) {
-        hemsmc_hal_uart_write(wire, last_wire_len);   /* a retry: answer again, do not redo */
+        transmit(wire, last_wire_len);   /* a retry: answer again, do not redo */
         return;
     }
     last_seq = seq;
@@ -213,7 +223,8 @@ int main(void)
             safe_msg[1] = 0;
             safe_msg[2] = HEMSMC_SAFE_SILENCE;
             hemsmc_put_u32(safe_msg + 3, rx.frames_bad);
-            hemsmc_hal_uart_write(safe_wire, hemsmc_frame_encode(safe_msg, sizeof safe_msg, safe_wire));
+            transmit(safe_wire, hemsmc_frame_encode(safe_msg, sizeof safe_msg, safe_wire));
         }
+        hemsmc_hal_poll();
     }
 }

@@ -23,6 +23,7 @@ from hemsmc.firmware import FIRMWARE_DIR
 WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
 FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]
 FIRMWARE_SOURCES = ("main.c", "protocol.c")
+BOARD_COMMON = ("txq.c",)   # shared by the boards (their Makefiles add it themselves)
 
 
 class BuildError(RuntimeError):
@@ -114,7 +115,7 @@ def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
     fw = FIRMWARE_DIR
     cmd = [cc, *warning_flags(cfg.firmware.real), "-O2", "-DHEMSMC_WITH_PLANT",
            f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
-           "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES],
+           "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES + BOARD_COMMON],
            str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]
     _run(cmd, directory)
 
@@ -157,7 +158,7 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
     out_dir = Path(out_dir)
     gen = render.generate(cfg, plant=False)
     render.write(gen, out_dir)
-    for name in ("main.c", "protocol.c", "protocol.h", "hal.h"):
+    for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h"):
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("echo_test.c"))

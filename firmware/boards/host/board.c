@@ -1,7 +1,10 @@
 /* Host board: the firmware as a POSIX process. UART = stdin/stdout (a pipe or a pty), tick =
- * CLOCK_MONOTONIC in microseconds, DAC = a variable. End of input ends the process. */
+ * CLOCK_MONOTONIC in microseconds, DAC = a variable. End of input ends the process. Output goes
+ * through a transmit queue to a non-blocking stdout: a host that stops reading never stalls
+ * the firmware (the queue fills and the firmware drops and counts frames). */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
+#include <fcntl.h>
 #include <poll.h>
 #include <stdlib.h>
 #include <termios.h>
@@ -9,8 +12,11 @@
 #include <unistd.h>
 
 #include "hal.h"
+#include "txq.h"
 
 static uint8_t in_buf[4096];
+static uint8_t tx_storage[1u << 16];
+static hemsmc_txq txq;
 static size_t in_len, in_pos;
 static volatile uint32_t dac_code;
 
@@ -25,6 +31,22 @@ void hemsmc_hal_init(void)
         t.c_cflag |= CS8;
         tcsetattr(0, TCSANOW, &t);
     }
+    fcntl(1, F_SETFL, fcntl(1, F_GETFL) | O_NONBLOCK);
+    hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
+}
+
+/* Give what is queued a bounded chance to leave before the process ends. */
+static void drain_and_exit(int status)
+{
+    int tries;
+    for (tries = 0; tries < 100 && hemsmc_txq_used(&txq) > 0; ++tries) {
+        struct pollfd p;
+        p.fd = 1;
+        p.events = POLLOUT;
+        if (poll(&p, 1, 1) > 0)
+            hemsmc_hal_poll();
+    }
+    exit(status);
 }
 
 int hemsmc_hal_uart_read(uint8_t *byte)
@@ -38,7 +60,7 @@ int hemsmc_hal_uart_read(uint8_t *byte)
             return 0;
         n = read(0, in_buf, sizeof in_buf);
         if (n == 0 || (n < 0 && errno != EINTR && errno != EAGAIN))
-            exit(0);
+            drain_and_exit(0);
         if (n < 0)
             return 0;
         in_len = (size_t)n;
@@ -48,17 +70,31 @@ int hemsmc_hal_uart_read(uint8_t *byte)
     return 1;
 }
 
+size_t hemsmc_hal_uart_tx_free(void)
+{
+    return hemsmc_txq_free(&txq);
+}
+
 void hemsmc_hal_uart_write(const uint8_t *buf, size_t n)
 {
-    while (n > 0) {
-        const ssize_t w = write(1, buf, n);
+    hemsmc_txq_push(&txq, buf, n);
+    hemsmc_hal_poll();
+}
+
+void hemsmc_hal_poll(void)
+{
+    const uint8_t *data;
+    size_t n;
+    while ((n = hemsmc_txq_peek(&txq, &data)) > 0) {
+        const ssize_t w = write(1, data, n);
         if (w < 0) {
             if (errno == EINTR)
                 continue;
-            exit(1);
+            if (errno == EAGAIN || errno == EWOULDBLOCK)
+                return;          /* the reader is behind: keep the bytes queued */
+            exit(1);             /* the reader is gone */
         }
-        buf += w;
-        n -= (size_t)w;
+        hemsmc_txq_pop(&txq, (size_t)w);
     }
 }
 

@@ -26,8 +26,8 @@ LDFLAGS := -nostartfiles --specs=nano.specs --specs=nosys.specs \
 LDLIBS := -lm
 
 ELF := $(OUT)/$(NAME).elf
-ALL_SRCS := $(BOARD)/startup.c $(BOARD)/board.c $(SRCS)
-HEADERS := $(FIRMWARE)/hal.h $(wildcard $(addsuffix /*.h,$(INC)))
+ALL_SRCS := $(BOARD)/startup.c $(BOARD)/board.c $(FIRMWARE)/txq.c $(SRCS)
+HEADERS := $(FIRMWARE)/hal.h $(FIRMWARE)/txq.h $(wildcard $(addsuffix /*.h,$(INC)))
 
 .PHONY: all clean
 all: $(ELF)

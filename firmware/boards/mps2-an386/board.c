@@ -1,6 +1,7 @@
 /* hal.h for QEMU's mps2-an386 machine (Cortex-M4F at 25 MHz): CMSDK UART0 and SysTick.
  * The FPU is enabled by Reset_Handler (startup.c), before any C code runs. */
 #include "hal.h"
+#include "txq.h"
 
 #define REG(addr) (*(volatile uint32_t *)(addr))
 
@@ -29,6 +30,10 @@
 /* Periods completed, counted when SysTick reaches 0 (which is when its interrupt fires). */
 static volatile uint32_t systick_periods;
 
+/* Transmit queue, drained by hemsmc_hal_poll as far as the UART's holding register takes bytes. */
+static uint8_t tx_storage[1024];
+static hemsmc_txq txq;
+
 /* This board has no DAC: the last code is kept here, for a debugger or a test to read. */
 volatile uint32_t hemsmc_board_dac_code;
 
@@ -47,6 +52,7 @@ void hemsmc_hal_init(void)
     SYST_RVR = SYST_RELOAD;
     SYST_CVR = 0; /* any write clears it: the count starts from the reload value */
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
+    hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
 }
 
 int hemsmc_hal_uart_read(uint8_t *byte)
@@ -58,13 +64,24 @@ int hemsmc_hal_uart_read(uint8_t *byte)
     return 1;
 }
 
+size_t hemsmc_hal_uart_tx_free(void)
+{
+    return hemsmc_txq_free(&txq);
+}
+
 void hemsmc_hal_uart_write(const uint8_t *buf, size_t n)
 {
-    while (n--) {
-        while (UART0_STATE & UART_STATE_TX_FULL) {
-        }
-        UART0_DATA = *buf++;
-    }
+    hemsmc_txq_push(&txq, buf, n);
+    hemsmc_hal_poll();
+}
+
+void hemsmc_hal_poll(void)
+{
+    const uint8_t *data;
+    size_t n = hemsmc_txq_peek(&txq, &data), k = 0;
+    while (k < n && !(UART0_STATE & UART_STATE_TX_FULL))
+        UART0_DATA = data[k++];
+    hemsmc_txq_pop(&txq, k);
 }
 
 uint32_t hemsmc_hal_ticks(void)

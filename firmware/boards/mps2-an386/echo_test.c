@@ -34,6 +34,7 @@ int main(void)
 
     hemsmc_hal_init();
     for (;;) {
+        hemsmc_hal_poll();
         if (!hemsmc_hal_uart_read(&byte)) {
             continue;
         }
