@@ -397,9 +397,40 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     return raw
 
 
+# The configs shipped with the package (the checkout's configs/, installed as hemsmc/configs).
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def shipped_configs() -> dict[str, Path]:
+    """Name -> path of every shipped config, e.g. 'paper_case1'."""
+    return {p.stem: p for p in sorted(SHIPPED_DIR.glob("*.toml"))}
+
+
+def describe(path: Path) -> str:
+    """A config's first comment line: what it is."""
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.startswith("#"):
+            return line.lstrip("# ").strip()
+    return ""
+
+
+def resolve(path_or_name: str | Path) -> Path:
+    """A config given as a path, or as the name of a shipped config (with or without .toml);
+    an existing path wins over a shipped name."""
+    path = Path(path_or_name)
+    if path.exists():
+        return path
+    shipped = shipped_configs()
+    name = path.name[:-5] if path.name.endswith(".toml") else path.name
+    if path.parent == Path(".") and name in shipped:
+        return shipped[name]
+    raise ConfigError(f"--config {path_or_name}: no such file, nor a shipped config; shipped: "
+                      f"{', '.join(shipped)} (hemsmc configs lists them)")
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
-    """Read, override and validate a TOML config."""
-    path = Path(path)
+    """Read, override and validate a TOML config (a path or a shipped config's name)."""
+    path = resolve(path)
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:

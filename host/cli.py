@@ -25,7 +25,8 @@ class UsageError(Exception):
 
 
 def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="TOML config file (see configs/)")
+    p.add_argument("--config", required=True,
+                   help="TOML config: a path, or the name of a shipped config (hemsmc configs lists them)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable), e.g. --set controller.law=discrete")
 
@@ -194,14 +195,34 @@ def cmd_calibrate(args) -> int:
 def cmd_experiment(args) -> int:
     from .experiment import run_experiment
     cases = {}
-    for text in args.case or ["case1=configs/paper_case1.toml", "case2=configs/paper_case2.toml"]:
+    for text in args.case or ["case1=paper_case1", "case2=paper_case2"]:
         name, sep, path = text.partition("=")
         if not sep or not name or not path:
             raise UsageError(f"--case {text!r}: must be NAME=CONFIG.toml")
-        cases[name] = Path(path)
+        cases[name] = config_mod.resolve(path)
     from .engines import ENGINES
     run_experiment(cases, Path(args.out), ENGINES[args.engine](), floor_bits=tuple(args.bits), overrides=args.set)
     print(f"wrote {Path(args.out) / 'summary.md'} and {Path(args.out) / 'summary.json'}")
+    return 0
+
+
+def cmd_configs(args) -> int:
+    shipped = config_mod.shipped_configs()
+    if args.copy:
+        name, dest = args.copy
+        if name.removesuffix(".toml") not in shipped:
+            raise UsageError(f"--copy {name}: not a shipped config; shipped: {', '.join(shipped)}")
+        src = shipped[name.removesuffix(".toml")]
+        dest = Path(dest)
+        target = dest / src.name if dest.is_dir() else dest
+        if target.exists():
+            raise UsageError(f"--copy {name} {dest}: {target} exists; remove it or name another file")
+        target.write_bytes(src.read_bytes())
+        print(f"wrote {target}")
+        return 0
+    width = max(len(n) for n in shipped)
+    for name, path in shipped.items():
+        print(f"{name:<{width}}  {config_mod.describe(path)}")
     return 0
 
 
@@ -271,13 +292,18 @@ def build_parser() -> argparse.ArgumentParser:
                                           "sampled loop, DAC floor; figures and summary.md")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--case", action="append", metavar="NAME=CONFIG",
-                   help="a case (repeatable; default case1/case2 = configs/paper_case{1,2}.toml)")
+                   help="a case (repeatable; default case1=paper_case1, case2=paper_case2)")
     _add_engine(p)
     p.add_argument("--bits", type=int, nargs="+", default=[6, 8, 10, 12],
                    help="DAC widths m of the floor study")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value in every case's config")
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("configs", help="list the shipped configs, or copy one out for editing")
+    p.add_argument("--copy", nargs=2, metavar=("NAME", "DEST"),
+                   help="copy shipped config NAME to DEST (a directory or a new file name)")
+    p.set_defaults(func=cmd_configs)
     return parser
 
 
