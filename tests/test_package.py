@@ -32,6 +32,11 @@ def test_wheel_installs_only_the_hemsmc_namespace(wheel):
                    "hemsmc/configs/sampled_case1.toml"):
         assert needed in names, needed
     assert not any(n.startswith(("hemsmc/tests/", "hemsmc/bench/", "hemsmc/.ci/")) for n in names)
+    # every module and firmware file of the checkout ships (a sub-package missing from pyproject would not)
+    for folder in ("codegen", "host", "firmware"):
+        for path in (ROOT / folder).rglob("*"):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".c", ".h", ".j2", ".ld", ""):
+                assert f"hemsmc/{path.relative_to(ROOT).as_posix()}" in names, path.relative_to(ROOT)
 
 
 def test_installed_package_runs_outside_the_checkout(wheel, tmp_path):
