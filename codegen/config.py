@@ -354,6 +354,22 @@ def to_dict(cfg: Config) -> dict:
     return out
 
 
+def to_toml(cfg: Config, header: str = "") -> str:
+    """The config as a TOML document that loads back to the same config (and hash)."""
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        return "[" + ", ".join(value(x) for x in v) + "]"
+    lines = [f"# {line}" for line in header.splitlines()]
+    for name, section in to_dict(cfg).items():
+        lines += ["", f"[{name}]"] + [f"{k} = {value(v)}" for k, v in section.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
 def from_dict(raw: dict) -> Config:
     if not isinstance(raw, dict):
         raise ConfigError("config: must be a TOML document of tables")
@@ -392,7 +408,8 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
         if section not in _SECTION_TYPES:
             raise ConfigError(f"--set {text!r}: unknown section {section!r}; allowed: {', '.join(_SECTION_TYPES)}")
         if key not in {f.name for f in fields(_SECTION_TYPES[section])}:
-            raise ConfigError(f"--set {text!r}: unknown key {section}.{key}")
+            raise ConfigError(f"--set {text!r}: unknown key {section}.{key}; [{section}] has: "
+                              f"{', '.join(f.name for f in fields(_SECTION_TYPES[section]))}")
         raw.setdefault(section, {})[key] = value
     return raw
 

@@ -21,6 +21,7 @@ from .tables import CoreTables, choose_core_tables
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 CORE_FILES = ("hemsmc_config.h", "hemsmc_tables.h", "hemsmc_core.h", "hemsmc_core.c")
 PLANT_FILES = ("hemsmc_plant.h", "hemsmc_plant.c")
+EXAMPLE_FILE = "hemsmc_example.c"     # the call sequence as a program (init, update, advance)
 
 
 def c_double(x) -> str:
@@ -83,8 +84,10 @@ def plant_context(cfg: Config) -> dict:
                 fp_max_iter=cfg.simulation.fixed_point_max_iter, fp_tol=cfg.simulation.fixed_point_tol)
 
 
-def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None) -> Generated:
-    """All generated files for cfg (the core; with `plant`, the host plant and closed loop)."""
+def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
+             example: bool = False) -> Generated:
+    """All generated files for cfg (the core; with `plant`, the host plant and closed loop; with
+    `example`, hemsmc_example.c)."""
     real = cfg.firmware.real
     real_size = 4 if real == "float" else 8
     t = tables if tables is not None else choose_core_tables(cfg)
@@ -92,8 +95,8 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None) 
     ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
                dac_levels=cfg.dac_levels, t=t, real=real, real_size=real_size,
                control_period=cfg.simulation.control_period,
-               safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)))
-    names = CORE_FILES + (PLANT_FILES if plant else ())
+               safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=cfg.reference)
+    names = CORE_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
     if plant:
         ctx["p"] = plant_context(cfg)
     env = environment(real)
@@ -108,6 +111,7 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None) 
 
 
 def write(gen: Generated, out_dir: Path) -> list[Path]:
+    """Write every file of gen and hemsmc_report.json; returns the paths written."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -116,4 +120,4 @@ def write(gen: Generated, out_dir: Path) -> list[Path]:
         path.write_text(text)
         paths.append(path)
     (out_dir / "hemsmc_report.json").write_text(json.dumps(gen.report, indent=2) + "\n")
-    return paths
+    return paths + [out_dir / "hemsmc_report.json"]

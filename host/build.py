@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hemsmc.codegen import render
-from hemsmc.codegen.config import Config
+from hemsmc.codegen.config import Config, to_toml
 from hemsmc.firmware import FIRMWARE_DIR
 
 WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
@@ -137,18 +137,49 @@ def elf_size(elf: Path) -> dict:
 
 
 TREE_MAKEFILE = """\
-# hemsmc firmware for {board}, config {hash}. Generated; build with: make
-# (arm-none-eabi-gcc and newlib: apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi)
-# Run on QEMU: qemu-system-arm -M mps2-an386 -nographic -kernel build/hemsmc.elf
-#   -serial tcp:127.0.0.1:4321,server=on,wait=off   and then: hemsmc hil --port socket://127.0.0.1:4321
+# hemsmc firmware for {board}, config {hash}. Generated.
+# Needs arm-none-eabi-gcc and newlib (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi);
+# the QEMU recipes also qemu-system-arm and hemsmc (HEMSMC=... to call it otherwise).
+#
+#   make               build build/hemsmc.elf (and print its size)
+#   make session       QEMU {machine} with the image, a HIL session against it with this tree's
+#                      config (hemsmc_config.toml) into $(OUT)/, QEMU ended afterwards
+#   make qemu          QEMU alone, UART0 on 127.0.0.1:$(PORT) (ends with the make: Ctrl-C); then
+#   make hil           in another terminal: the HIL session against it
+#   make clean
+# Variables: PORT (default 4321), OUT (default hil-out), HEMSMC (default hemsmc).
+SHELL := /bin/bash
+HEMSMC ?= hemsmc
+PORT ?= 4321
+OUT ?= hil-out
+QEMU_FLAGS = -M {machine} -nographic -monitor none -icount shift={shift},sleep=off \\
+\t-serial tcp:127.0.0.1:$(PORT),server=on,wait=off,nodelay=on -kernel build/hemsmc.elf
+HIL = $(HEMSMC) hil --port socket://127.0.0.1:$(PORT) --config hemsmc_config.toml --out $(OUT)
+
+.PHONY: all qemu hil session clean
 all:
 \t$(MAKE) -C boards/{board} OUT=$(CURDIR)/build NAME=hemsmc \\
 \t\tSRCS="$(CURDIR)/hemsmc_core.c $(CURDIR)/main.c $(CURDIR)/protocol.c" INC="$(CURDIR)" \\
 \t\tEXTRA_CFLAGS="{extra}"
 
+qemu: all
+\tqemu-system-arm $(QEMU_FLAGS) </dev/null
+
+hil:
+\t$(HIL)
+
+# QEMU in the background (its output in build/qemu.log) until the session ends, however it ends
+session: all
+\tqemu-system-arm $(QEMU_FLAGS) </dev/null >build/qemu.log 2>&1 & pid=$$!; \\
+\ttrap 'kill $$pid 2>/dev/null' EXIT; \\
+\tfor i in $$(seq 100); do (exec 3<>/dev/tcp/127.0.0.1/$(PORT)) 2>/dev/null && break; \\
+\t\tkill -0 $$pid 2>/dev/null || {{ cat build/qemu.log; exit 1; }}; sleep 0.1; done; \\
+\t$(HIL)
+
 clean:
 \trm -rf build
 """
+TREE_QEMU_MACHINES = {"mps2-an386": "mps2-an386"}  # board -> QEMU machine of the tree's QEMU recipes
 
 
 def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
@@ -162,8 +193,12 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("echo_test.c"))
-    makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg))
+    from . import qemu
+    makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg),
+                                    machine=TREE_QEMU_MACHINES.get(board, qemu.MACHINE), shift=qemu.DEFAULT_SHIFT)
     (out_dir / "Makefile").write_text(makefile)
+    (out_dir / "hemsmc_config.toml").write_text(to_toml(cfg, f"The config this firmware was generated from "
+                                                             f"(hash {cfg.hash()}); hemsmc hil --config it."))
     report = dict(gen.report)
     if shutil.which("arm-none-eabi-gcc") and shutil.which("make"):
         _run(["make", "-s"], out_dir)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from hemsmc.codegen import config as config_mod
 from hemsmc.codegen.config import ConfigError
 
 from .build import BuildError
+from .progress import phase
 from .session import LinkError
 
 
@@ -31,16 +33,20 @@ def _add_config(p: argparse.ArgumentParser) -> None:
                    help="override a config value (repeatable), e.g. --set controller.law=discrete")
 
 
-def _add_scheme(p: argparse.ArgumentParser) -> None:
+def _add_scheme(p: argparse.ArgumentParser, hil: bool = False) -> None:
+    if hil:
+        p.add_argument("--scheme", choices=("sampled",), default=None,
+                       help="a session runs the causal sampled scheme only (a target cannot iterate on the plant)")
+        return
     p.add_argument("--scheme", choices=("paper", "sampled"), default=None,
                    help="paper: implicit, iterated at updates; sampled: causal, as firmware runs "
                         "(default: simulation.scheme of the config)")
 
 
-def _add_run_args(p: argparse.ArgumentParser) -> None:
+def _add_run_args(p: argparse.ArgumentParser, hil: bool = False) -> None:
     """--config, --set, --scheme, --out, --no-figures: the arguments of every closed-loop run."""
     _add_config(p)
-    _add_scheme(p)
+    _add_scheme(p, hil)
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
 
@@ -48,7 +54,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
 def _run_engine(args, engine, scheme=None) -> dict:
     from .run import run_to_dir
     metrics = run_to_dir(_load(args), engine, Path(args.out), scheme or args.scheme,
-                         figures=not args.no_figures)
+                         figures=not args.no_figures, case=Path(args.config).stem)
     _summary(metrics, Path(args.out))
     return metrics
 
@@ -83,7 +89,8 @@ def cmd_generate(args) -> int:
     cfg = _load_firmware_config(args)
     if args.target:
         from .build import export_tree
-        r = export_tree(cfg, Path(args.out), args.target)
+        with phase(f"generate and build the {args.target} tree"):
+            r = export_tree(cfg, Path(args.out), args.target)
         print(f"firmware tree for {args.target} in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
               f"m = {r['dac_bits']}); build: make -C {args.out}")
         if r["size"]:
@@ -91,8 +98,9 @@ def cmd_generate(args) -> int:
             print(f"arm-none-eabi-size: text {z['text']}, data {z['data']}, bss {z['bss']} bytes "
                   f"(flash {z['flash']}, RAM {z['ram']})")
     else:
-        gen = render.generate(cfg, plant=args.with_plant)
-        paths = render.write(gen, Path(args.out))
+        with phase("generate the core"):
+            gen = render.generate(cfg, plant=args.with_plant, example=True)
+            paths = render.write(gen, Path(args.out))
         r = gen.report
         print(f"generated {len(paths)} files in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
               f"m = {r['dac_bits']})")
@@ -110,13 +118,12 @@ def cmd_run(args) -> int:
 
 
 def cmd_hil(args) -> int:
-    from .hil import HilEngine
-    scheme = args.scheme or "sampled"
-    if scheme != "sampled":
-        raise UsageError(f"--scheme {scheme}: a HIL session runs the sampled scheme only (a target cannot "
-                         f"iterate on the plant); the paper scheme is for simulate and run")
+    from .hil import HilEngine, law_warning
+    warning = law_warning(_load(args), args.config)
+    if warning:
+        print(f"hemsmc: warning: {warning}", file=sys.stderr)
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
-    metrics = _run_engine(args, HilEngine(mode, args.port), scheme)
+    metrics = _run_engine(args, HilEngine(mode, args.port), "sampled")
     link = metrics.get("link", {})
     print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
     return 0
@@ -167,10 +174,13 @@ def read_field_csv(path: Path) -> np.ndarray:
 
 
 def cmd_plot(args) -> int:
-    from .plots import plot_run
+    from .plots import NEEDS_METRICS, plot_run
     run_dir = Path(args.dir)
     if not (run_dir / "log.csv").exists():
         raise UsageError(f"{run_dir}: no log.csv there")
+    if not (run_dir / "metrics.json").exists():
+        print(f"hemsmc: {run_dir}: no metrics.json there: the figures are drawn without "
+              f"{', '.join(NEEDS_METRICS)}", file=sys.stderr)
     for p in plot_run(run_dir):
         print(p)
     return 0
@@ -183,8 +193,9 @@ def cmd_calibrate(args) -> int:
     cfg = _load(args)
     out = Path(args.out)
     result = calibrate_e_max(cfg, ENGINES[args.engine](), out, args.scheme, margin=args.margin,
-                             max_iter=args.max_iter, start=args.start)
+                             max_iter=args.max_iter, start=args.start, case=Path(args.config).stem)
     result.pop("metrics")
+    result.pop("config")
     (out / "calibration.json").write_text(json.dumps(result, indent=2) + "\n")
     plot_run(out)
     print(f"e_max = {result['e_max']:.6g} after {len(result['iterations'])} iteration(s)"
@@ -201,8 +212,11 @@ def cmd_experiment(args) -> int:
             raise UsageError(f"--case {text!r}: must be NAME=CONFIG.toml")
         cases[name] = config_mod.resolve(path)
     from .engines import ENGINES
-    run_experiment(cases, Path(args.out), ENGINES[args.engine](), floor_bits=tuple(args.bits), overrides=args.set)
-    print(f"wrote {Path(args.out) / 'summary.md'} and {Path(args.out) / 'summary.json'}")
+    out = Path(args.out)
+    run_experiment(cases, out, ENGINES[args.engine](), floor_bits=tuple(args.bits), overrides=args.set,
+                   html=not args.no_html)
+    print(f"report: {out / 'summary.md'}" + ("" if args.no_html else f" (one file to share: {out / 'summary.html'})")
+          + f"; numbers: {out / 'summary.json'}; README tables: {out / 'results.md'}")
     return 0
 
 
@@ -227,15 +241,15 @@ def cmd_configs(args) -> int:
 
 
 def _summary(metrics: dict, out: Path) -> None:
-    keys = ("engine", "scheme", "law", "max_rel_err_settled", "rms_rel_err", "max_abs_inv_err_settled",
-            "e_max_bound_held", "control_updates", "wall_s")
-    print(" ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
-                   for k in keys if k in metrics))
+    from .report.text import run_line
+    print(run_line(metrics))
     print(f"wrote {out / 'log.csv'}, {out / 'metrics.json'} and figures")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from hemsmc import __version__
     parser = argparse.ArgumentParser(prog="hemsmc", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"hemsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="closed loop on the numpy reference: log, metrics, figures")
@@ -259,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("hil", help="HIL session: the firmware's controller on a target, the plant here")
-    _add_run_args(p)
+    _add_run_args(p, hil=True)
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", metavar="URL",
                        help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
@@ -275,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_forward)
 
     p = sub.add_parser("plot", help="redraw the figures of a run directory from its log.csv")
-    p.add_argument("dir")
+    p.add_argument("dir", help="a run directory: its log.csv (and metrics.json, for titles and bounds)")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("calibrate", help="find e_max by re-running until b*max|e| <= e_max")
@@ -298,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DAC widths m of the floor study")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value in every case's config")
+    p.add_argument("--no-html", action="store_true", help="skip summary.html (the report with figures inlined)")
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("configs", help="list the shipped configs, or copy one out for editing")
@@ -307,8 +322,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """`--dt -1e-4` as `--dt=-1e-4`: argparse takes '-1e-4' for an option (only '-1' and '-.5' pass)."""
+    takes_value = set()
+    for p in [parser] + [c for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+                         for c in a.choices.values()]:
+        takes_value |= {o for a in p._actions if a.nargs != 0 for o in a.option_strings}
+    out = []
+    for arg in argv:
+        if out and out[-1] in takes_value and _NUMBER.match(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(_join_negative_values(parser, sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.func(args)
     except (ConfigError, UsageError, BuildError, LinkError, ConnectionError) as exc:

@@ -16,6 +16,7 @@ from hemsmc.codegen.control import ReferenceController
 from hemsmc.codegen.simulate import RunStats, reference_strain, run
 
 from .build import build, frame_max
+from .progress import phase
 from .session import Link, LinkError, NativeSimulation, explain_failure
 from .transport import native_pty
 
@@ -29,6 +30,25 @@ class ReferenceEngine:
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
         return run(cfg, ReferenceController(cfg), on_row, scheme=scheme, progress=progress)
 
+    def core_info(self, cfg: Config) -> dict:
+        """Real type and node counts of the inverse model that computed the control."""
+        from hemsmc.codegen.model import inverse_model
+        nodes = inverse_model(cfg).nodes
+        return dict(real="double", core_n_Fc=int(nodes.Fc_axis.size), core_n_EI=int(nodes.EI_axis.size))
+
+
+def built(cfg: Config, target: str, cache: Path | None, label: str, last=None):
+    """build() of cfg for target, said as a phase; `last` (the previous result) is reused for the same config."""
+    if last is not None and last[0] == cfg.hash():
+        return last
+    with phase(f"{label}: generate and compile the {target} build (cached by config hash)"):
+        return cfg.hash(), build(cfg, target, cache)
+
+
+def core_info_of(report: dict) -> dict:
+    """Real type and node counts of a generated core, from its report."""
+    return dict(real=report["real"], core_n_Fc=report["n_Fc"], core_n_EI=report["n_EI"])
+
 
 class NativeEngine:
     name = "native"
@@ -36,10 +56,15 @@ class NativeEngine:
     def __init__(self, cache: Path | None = None):
         self.cache = cache
         self.link_stats = None
+        self._built = None
 
     def prepare(self, cfg: Config) -> Path:
         """Generate and compile (cached by hash): not part of the timed run."""
-        return build(cfg, "host", self.cache).binary
+        self._built = built(cfg, "host", self.cache, self.name, self._built)
+        return self._built[1].binary
+
+    def core_info(self, cfg: Config) -> dict:
+        return core_info_of(self._built[1].report)
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
         binary = self.prepare(cfg)          # a cache hit after run_to_dir's prepare

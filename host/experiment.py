@@ -1,14 +1,17 @@
-"""The paper's experiment (section 4), end to end, with a metrics summary.
+"""The paper's experiment (section 4), end to end, with a report.
 
 1. Both cases in the paper's scheme, e_max calibrated by the paper's procedure
    (starting from the paper's value).
 2. Both cases in the causal sampled scheme, with law (21) and with the
    discrete law designed for that loop.
-3. The DAC floor: the sampled loop with the discrete law for several DAC widths m,
-   against half a DAC level and half a period of reference motion.
+3. The DAC floor: the first case's sampled loop with the discrete law for each
+   variant of FLOOR_STUDY (DAC widths m, ...), against half a DAC level and half
+   a period of reference motion.
 
-Every run writes its own directory (log.csv, metrics.json, figures);
-summary.json and summary.md collect the numbers.
+Every run writes its own directory (log.csv, metrics.json, figures); a run asked
+for twice (the floor at the config's m is the first case's discrete run) is
+computed once and referenced. summary.json holds the numbers, summary.md (and
+summary.html, figures inlined) the report, results.md the tables README quotes.
 """
 from __future__ import annotations
 
@@ -21,11 +24,31 @@ from typing import Callable
 from hemsmc.codegen.config import Config, load
 
 from .calibrate import calibrate_e_max
-from .log import dac_half_level_strain
+from .log import dac_half_level_strain, read_metrics
 from .plots import plot_run
+from .progress import phase
+from .report import overview, readme, summary as summary_doc
+from .report.text import run_line
 from .run import run_to_dir
 
 HOST_FLASH_BUDGET = 64 << 20
+ROW_KEYS = ("case", "engine", "scheme", "law", "dac_bits", "control_rate_hz", "e_max", "real", "core_n_Fc",
+            "core_n_EI", "max_rel_err_settled", "rms_rel_err", "max_abs_inv_err_settled", "max_abs_err_settled",
+            "e_max_bound_held", "inv_err_bound_ratio", "settle_time", "fixed_point_cycles",
+            "fixed_point_cap_hits", "control_updates", "wall_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class FloorVariant:
+    """One row of the floor study: the base run (case 1, sampled, discrete law) with `sections` replaced."""
+    label: str                  # names the row, e.g. "m = 8"
+    name: str                   # its run directory
+    sections: dict              # section -> {key: value}, as for Config.replace
+
+
+def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
+    """The floor study's rows: one per DAC width (append variants for other control rates etc.)."""
+    return [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
 
 
 def reference_motion_floor(cfg: Config) -> float:
@@ -34,49 +57,77 @@ def reference_motion_floor(cfg: Config) -> float:
     return 0.5 * r.amplitude * 2 * math.pi * r.frequency * sim.h * sim.control_period
 
 
+def predicted_floor(cfg: Config) -> float:
+    return dac_half_level_strain(cfg) + reference_motion_floor(cfg)
+
+
 def run_experiment(case_configs: dict[str, Path], out: Path, engine,
                    floor_bits=(6, 8, 10, 12), overrides: list[str] | None = None,
-                   report: Callable[[str], None] = print) -> dict:
+                   report: Callable[[str], None] = print, floor: list[FloorVariant] | None = None,
+                   html: bool = True) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"runs": {}, "calibration": {}, "floor": []}
+    summary = {"engine": engine.name, "cases": {}, "runs": {}, "calibration": {}, "floor": []}
+    done: dict[tuple, str] = {}          # run identity -> directory name of the run computed for it
 
-    def record(name: str, cfg: Config, scheme: str) -> dict:
-        report(f"== {name}")
-        m = run_to_dir(cfg, engine, out / name, scheme)
-        summary["runs"][name] = _row(m)
-        report(_line(m))
-        return m
+    def record(name: str, cfg: Config, scheme: str, case: str, part: str = "cases", heading: str = "") -> str:
+        """Run cfg (or find the run already made of it); returns the directory name that holds it."""
+        key = _identity(cfg, scheme)
+        heading = heading or f"== {name}"
+        if key in done:
+            report(f"{heading}: the same run as {done[key]}, not computed again")
+            return done[key]
+        report(heading)
+        m = run_to_dir(cfg, engine, out / name, scheme, case=case)
+        summary["runs"][name] = dict(_row(m), part=part)
+        report("   " + run_line(m))
+        done[key] = name
+        return name
 
+    cases = {}
     for case, path in case_configs.items():
         cfg = load(path, overrides)
+        summary["cases"][case] = str(path)
         report(f"== {case}_paper: calibrating e_max from {cfg.controller.e_max:g}")
-        cal = calibrate_e_max(cfg, engine, out / f"{case}_paper", "paper", report=report)
-        summary["calibration"][case] = {k: v for k, v in cal.items() if k != "metrics"}
-        summary["runs"][f"{case}_paper"] = _row(cal["metrics"])      # the last calibration run
-        plot_run(out / f"{case}_paper")
-        report(_line(cal["metrics"]))
+        cal = calibrate_e_max(cfg, engine, out / f"{case}_paper", "paper", report=report, case=case)
+        summary["calibration"][case] = {k: v for k, v in cal.items() if k not in ("metrics", "config")}
+        summary["runs"][f"{case}_paper"] = dict(_row(cal["metrics"]), part="cases")  # the last calibration run
+        with phase(f"figures of {case}_paper"):
+            plot_run(out / f"{case}_paper")
+        report("   " + run_line(cal["metrics"]))
+        done[_identity(cal["config"], "paper")] = f"{case}_paper"
         tuned = _with(cfg, controller=dict(e_max=cal["e_max"]))
-        record(f"{case}_sampled_law21", tuned, "sampled")
-        record(f"{case}_sampled_discrete", _with(tuned, controller=dict(law="discrete")), "sampled")
+        record(f"{case}_sampled_law21", tuned, "sampled", case)
+        cases[case] = _with(tuned, controller=dict(law="discrete"))
+        record(f"{case}_sampled_discrete", cases[case], "sampled", case)
 
-    first = load(next(iter(case_configs.values())), overrides)
-    for bits in floor_bits:
-        # a host study: wide DACs need larger period-map tables than an MCU budget allows
-        cfg = _with(first, controller=dict(law="discrete"), dac=dict(bits=bits),
-                    firmware=dict(flash_budget=max(first.firmware.flash_budget, HOST_FLASH_BUDGET)))
-        m = run_to_dir(cfg, engine, out / f"floor_m{bits}", "sampled")
-        floor = dac_half_level_strain(cfg) + reference_motion_floor(cfg)
-        row = dict(bits=bits, max_abs_err_settled=m["max_abs_err_settled"],
+    first = next(iter(case_configs))
+    for variant in (floor if floor is not None else floor_study(floor_bits)):
+        cfg = _with(cases[first], **variant.sections)
+        if cfg.dac.bits > cases[first].dac.bits:
+            # a host study: wide DACs need larger period-map tables than an MCU budget allows
+            cfg = _with(cfg, firmware=dict(flash_budget=max(cfg.firmware.flash_budget, HOST_FLASH_BUDGET)))
+        name = record(variant.name, cfg, "sampled", first, part="floor",
+                      heading=f"== floor {variant.label} ({variant.name}: {first}, sampled, discrete law)")
+        m = read_metrics(out / name / "metrics.json")
+        row = dict(label=variant.label, run=name, case=first, bits=cfg.dac.bits,
+                   control_rate_hz=m["control_rate_hz"], max_abs_err_settled=m["max_abs_err_settled"],
                    half_level=dac_half_level_strain(cfg), half_period_motion=reference_motion_floor(cfg),
-                   floor=floor, ratio_to_floor=m["max_abs_err_settled"] / floor,
-                   max_rel_err_settled=m["max_rel_err_settled"], rms_rel_err=m["rms_rel_err"])
+                   floor=predicted_floor(cfg), max_rel_err_settled=m["max_rel_err_settled"],
+                   rms_rel_err=m["rms_rel_err"], e_max=m["e_max"])
+        row["ratio_to_floor"] = row["max_abs_err_settled"] / row["floor"]
         summary["floor"].append(row)
-        report(f"== floor m={bits}: max|eps-eps_d| = {row['max_abs_err_settled']:.3g} vs floor "
-               f"{floor:.3g} (x{row['ratio_to_floor']:.2f})")
+        report(f"   max|eps - eps_d| settled = {row['max_abs_err_settled']:.3g} against the floor "
+               f"{row['floor']:.3g} (x{row['ratio_to_floor']:.2f})")
 
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "summary.md").write_text(summary_markdown(summary))
+    with phase("overview figures and report"):
+        summary["overview"] = overview.draw(summary, out)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        doc = summary_doc.document(summary, out)
+        (out / "summary.md").write_text(doc.markdown())
+        if html:
+            (out / "summary.html").write_text(doc.html(out))
+        (out / "results.md").write_text(readme.tables(summary, out.name))
     return summary
 
 
@@ -85,42 +136,10 @@ def _with(cfg: Config, **sections) -> Config:
                           for name, values in sections.items()})
 
 
-_ROW_KEYS = ("engine", "scheme", "law", "e_max", "max_rel_err_settled", "rms_rel_err",
-             "max_abs_inv_err_settled", "e_max_bound_held", "fixed_point_cycles", "fixed_point_cap_hits",
-             "wall_s")
+def _identity(cfg: Config, scheme: str) -> tuple:
+    """What decides a run's result: the config with its flash budget (a refusal limit only) set aside."""
+    return _with(cfg, firmware=dict(flash_budget=HOST_FLASH_BUDGET)).hash(), scheme
 
 
 def _row(m: dict) -> dict:
-    return {k: m.get(k) for k in _ROW_KEYS}
-
-
-def _line(m: dict) -> str:
-    return (f"   max rel err settled {m['max_rel_err_settled']:.4f}, rms {m['rms_rel_err']:.4f}, "
-            f"max|e| settled {m['max_abs_inv_err_settled']:.3g}, bound held {m['e_max_bound_held']}, "
-            f"{m['wall_s']:.2f} s ({m['engine']})")
-
-
-def summary_markdown(summary: dict) -> str:
-    lines = ["# hemsmc experiment summary", "", "## Runs", "",
-             "| run | engine | scheme | law | e_max | max rel err (settled) | rms rel err | "
-             "max abs inv err (settled) | b·max abs e ≤ e_max | fixed-point cycles / cap hits | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for name, r in summary["runs"].items():
-        lines.append(f"| {name} | {r['engine']} | {r['scheme']} | {r['law']} | {r['e_max']:.5g} | "
-                     f"{100 * r['max_rel_err_settled']:.2f} % | {100 * r['rms_rel_err']:.2f} % | "
-                     f"{r['max_abs_inv_err_settled']:.3g} | {r['e_max_bound_held']} | "
-                     f"{r['fixed_point_cycles']} / {r['fixed_point_cap_hits']} | {r['wall_s']:.2f} |")
-    lines += ["", "## e_max calibration (paper scheme)", ""]
-    for case, cal in summary["calibration"].items():
-        steps = ", ".join(f"{it['e_max']:.5g} → {it['measured_b_max_e']:.5g}" for it in cal["iterations"])
-        lines.append(f"- {case}: e_max = {cal['e_max']:.5g} after {len(cal['iterations'])} run(s) "
-                     f"(used → measured b·max|e|: {steps})")
-    lines += ["", "## Tracking against the physical floor (sampled loop, discrete law, case 1; "
-              "flash budget lifted for wide DACs)", "",
-              "| m | max abs err (settled) | half DAC level | half period of motion | floor | ratio | "
-              "max rel err | rms rel err |", "|---|---|---|---|---|---|---|---|"]
-    for r in summary["floor"]:
-        lines.append(f"| {r['bits']} | {r['max_abs_err_settled']:.3g} | {r['half_level']:.3g} | "
-                     f"{r['half_period_motion']:.3g} | {r['floor']:.3g} | {r['ratio_to_floor']:.2f} | "
-                     f"{100 * r['max_rel_err_settled']:.2f} % | {100 * r['rms_rel_err']:.2f} % |")
-    return "\n".join(lines) + "\n"
+    return {k: m.get(k) for k in ROW_KEYS}

@@ -8,15 +8,34 @@ converged numpy model; only the controller is remote.
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from hemsmc.codegen.config import Config
 from hemsmc.codegen.simulate import Plant, RunStats, run
 
-from .build import BuildError, build
+from .build import BuildError
+from .engines import built, core_info_of
+from .progress import phase
 from .session import Link, LinkError, RemoteController, explain_failure
 from .transport import native_pty, open_url
+
+
+def law_warning(cfg: Config, config_path) -> str | None:
+    """Why a session of this config will not track, and the config to use instead (None: it will).
+
+    A session runs the causal sampled scheme, where law (21) does not track (the stiff pole): a
+    config written for the paper's implicit scheme runs there at many times its error."""
+    if cfg.controller.law != "paper":
+        return None
+    path = Path(config_path)
+    sampled = path.with_name(path.name.replace("paper_", "sampled_"))
+    use = (f"use {sampled}" if sampled != path and sampled.exists() else "add --set controller.law=discrete")
+    scheme = (" (written for the paper's implicit scheme, simulation.scheme = \"paper\")"
+              if cfg.simulation.scheme == "paper" else "")
+    return (f"{path}{scheme} has controller.law = \"paper\", law (21); a session runs the sampled scheme, "
+            f"where law (21) does not track (the stiff pole: about 18 % max error in case 1); for the "
+            f"discrete law designed for this loop {use}")
 
 
 class HilEngine:
@@ -31,13 +50,22 @@ class HilEngine:
         self.wrap = wrap              # optional port wrapper (fault injection in tests)
         self.link_stats = None
         self.image = None
+        self.hello = None
+        self._built = None
 
     def prepare(self, cfg: Config) -> None:
         """Build (cached by hash) the image for cfg; nothing to build for a real port."""
-        if self.mode == "qemu":
-            self.image = build(cfg, "mps2-an386", self.cache)
-        elif self.mode == "native-pty":
-            self.image = build(cfg, "host", self.cache)
+        if self.mode != "port":
+            self._built = built(cfg, "mps2-an386" if self.mode == "qemu" else "host", self.cache, self.name,
+                                self._built)
+            self.image = self._built[1]
+
+    def core_info(self, cfg: Config) -> dict:
+        """Real type and node counts of the core, as the firmware announced them at HELLO."""
+        if self.hello is None:
+            return core_info_of(self.image.report) if self.image else {}
+        return dict(real={4: "float", 8: "double"}.get(self.hello.real_size, f"{self.hello.real_size}-byte"),
+                    core_n_Fc=self.hello.n_Fc, core_n_EI=self.hello.n_EI)
 
     @contextmanager
     def _port(self, cfg: Config):
@@ -54,12 +82,12 @@ class HilEngine:
             from . import qemu
             if qemu.find_qemu() is None:
                 raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
-            with qemu.launch(self.image.binary) as q:
-                port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
-                try:
-                    yield port, q.process
-                finally:
-                    port.close()
+            with ExitStack() as stack:
+                with phase(f"{self.name}: QEMU {qemu.MACHINE} start"):
+                    q = stack.enter_context(qemu.launch(self.image.binary))
+                    port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
+                stack.callback(port.close)
+                yield port, q.process
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
         if scheme != "sampled":
@@ -70,6 +98,7 @@ class HilEngine:
             link = Link(self.wrap(port) if self.wrap else port, cfg.link.timeout, cfg.link.retries)
             try:
                 controller = RemoteController(link, cfg, self.name)
+                self.hello = controller.hello
                 return run(cfg, controller, on_row, scheme="sampled", plant=Plant(cfg), progress=progress)
             except LinkError as exc:
                 raise explain_failure(exc, proc) from exc

@@ -65,7 +65,7 @@ def dac_half_level_strain(cfg: Config) -> float:
 
 
 def compute_metrics(cfg: Config, log: dict[str, np.ndarray], stats: RunStats | None,
-                    wall_s: float, engine: str, scheme: str) -> dict:
+                    wall_s: float, engine: str, scheme: str, case: str = "") -> dict:
     t, eps, ref, inv = log["t"], log["eps"], log["eps_ref"], log["inv_err"]
     rel = np.abs(eps - ref) / np.abs(ref)
     settled = t >= cfg.simulation.settle_time - 1e-12
@@ -79,12 +79,17 @@ def compute_metrics(cfg: Config, log: dict[str, np.ndarray], stats: RunStats | N
         max_rel_err=_max(rel), max_rel_err_settled=_max(rel[settled]),
         rms_rel_err=float(np.sqrt(np.mean(rel ** 2))) if rel.size else math.nan,
         max_abs_inv_err=_max(np.abs(inv)), max_abs_inv_err_settled=_max(np.abs(inv[settled])),
-        wall_s=wall_s, engine=engine, scheme=scheme, law=cfg.controller.law,
+        wall_s=wall_s, engine=engine, scheme=scheme, law=cfg.controller.law, case=case,
         config_hash=cfg.hash(),
+        control_rate_hz=1.0 / (cfg.simulation.h * cfg.simulation.control_period),
+        settle_time=cfg.simulation.settle_time,
         max_abs_err_settled=_max(np.abs(eps - ref)[settled]),
         dac_half_level_strain=dac_half_level_strain(cfg),
     )
     m["e_max_bound_held"] = bool(cfg.b * m["max_abs_inv_err_settled"] <= cfg.controller.e_max)
+    # b max|e| (settled) in units of e_max: above 1 the inversion error leaves the bound the law assumes
+    m["inv_err_bound_ratio"] = (cfg.b * m["max_abs_inv_err_settled"] / cfg.controller.e_max
+                                if cfg.controller.e_max > 0 else None)
     if stats is not None:
         m.update(inverse_evaluations=stats.inverse_evaluations,
                  fixed_point_iterations=stats.fixed_point_iterations,

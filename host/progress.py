@@ -1,30 +1,78 @@
-"""A one-line progress bar on stderr, shown only when stderr is a terminal."""
+"""What the tool is doing now, on stderr: one updating line on a terminal, plain lines otherwise.
+
+Every phase that takes more than a moment goes through here: ``phase(label)`` for a step without
+a count (generate, compile, QEMU start, figures), ``Progress(label)`` for the closed loop
+(called with done, total). On a terminal both are tqdm bars that clear themselves when done,
+so the line is reused by the next phase; on a pipe or a file each phase is one plain line
+(the loop: one line when it starts and one when it ends), so logs stay readable.
+"""
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 
+from tqdm import tqdm
+
+
+def _interactive(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+@contextlib.contextmanager
+def phase(label: str, stream=None):
+    """Say `label` while the block runs."""
+    stream = stream or sys.stderr
+    if not _interactive(stream):
+        print(f"{label} ...", file=stream, flush=True)
+        yield
+        return
+    bar = tqdm(total=None, desc=label, file=stream, leave=False, bar_format="{desc} ... {elapsed}")
+    try:
+        yield
+    finally:
+        bar.close()
+
 
 class Progress:
-    def __init__(self, label: str, stream=None, min_interval: float = 0.1):
+    """A counted phase: call with (done, total); the bar (or the end line) closes at done == total."""
+
+    def __init__(self, label: str, stream=None, unit: str = "step"):
         self.label = label
         self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty()
-        self.min_interval = min_interval
-        self._last = 0.0
-        self._start = time.perf_counter()
+        self.unit = unit
+        self.interactive = _interactive(self.stream)
+        self._bar = None
+        self._start = None
+        self._done = 0
+        self._total = None
 
     def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if done < total and now - self._last < self.min_interval:
-            return
-        self._last = now
-        width = 30
-        filled = int(width * done / max(total, 1))
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-                          f"{done}/{total} {now - self._start:5.1f}s")
+        if self._start is None:
+            self._start = time.perf_counter()
+            self._total = total
+            if self.interactive:
+                self._bar = tqdm(total=total, desc=self.label, file=self.stream, leave=False,
+                                 unit=self.unit, mininterval=0.1)
+            else:
+                print(f"{self.label}: {total} {self.unit}s ...", file=self.stream, flush=True)
+        if self._bar is not None:
+            self._bar.update(done - self._done)
+        self._done = done
         if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+            self.close()
+
+    def close(self) -> None:
+        """End the phase (also when it stopped short: then the bar goes without an end line)."""
+        if self._start is None:
+            return
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        elif self._done >= self._total:
+            print(f"{self.label}: done in {time.perf_counter() - self._start:.2f} s", file=self.stream,
+                  flush=True)
+        self._start = None

@@ -12,22 +12,28 @@ from hemsmc.codegen.config import Config
 
 from .log import LogWriter, compute_metrics, read_log, write_metrics
 from .plots import plot_run
-from .progress import Progress
+from .progress import Progress, phase
 
 
 def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
-               figures: bool = True) -> dict:
+               figures: bool = True, case: str = "") -> dict:
     """Run `engine` (host/engines.py), log and report; returns the metrics.
-    A failing run leaves its partial log.csv."""
+    `case` names the run in its metrics and figure titles. A failing run leaves its partial log.csv."""
     scheme = scheme or cfg.simulation.scheme
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     engine.prepare(cfg)
+    progress = Progress(f"{engine.name} {scheme}: closed loop", unit="step")
     start = time.perf_counter()
-    with LogWriter(out_dir / "log.csv") as log:
-        stats = engine.execute(cfg, scheme, log.write, Progress(f"{engine.name} {scheme}"))
+    try:
+        with LogWriter(out_dir / "log.csv") as log:
+            stats = engine.execute(cfg, scheme, log.write, progress)
+    finally:
+        progress.close()
     wall = time.perf_counter() - start
-    metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, engine.name, scheme)
+    metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, engine.name, scheme, case)
+    if hasattr(engine, "core_info"):
+        metrics.update(engine.core_info(cfg))
     link = getattr(engine, "link_stats", None)
     if link:
         metrics["link"] = link
@@ -35,5 +41,6 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
         metrics.update(engine.report(stats))
     write_metrics(out_dir / "metrics.json", metrics)
     if figures:
-        plot_run(out_dir)
+        with phase(f"figures of {out_dir.name}"):
+            plot_run(out_dir)
     return metrics

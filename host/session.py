@@ -140,6 +140,33 @@ def config_id(cfg: Config) -> bytes:
     return bytes.fromhex(cfg.hash()[:16])
 
 
+def hello_differences(hello: P.Hello, cfg: Config) -> str:
+    """What HELLO tells apart between the firmware and cfg, in words (firmware vs config)."""
+    real = {4: "float", 8: "double"}.get(hello.real_size, f"{hello.real_size}-byte")
+    diffs = []
+    if hello.dac_bits != cfg.dac.bits:
+        diffs.append(f"m (dac.bits) {hello.dac_bits} vs {cfg.dac.bits}")
+    if real != cfg.firmware.real:
+        diffs.append(f"real type (firmware.real) {real} vs {cfg.firmware.real}")
+    law = {0: "paper", 1: "discrete"}.get(hello.law, f"code {hello.law}")
+    if law != cfg.controller.law:
+        diffs.append(f"law (controller.law) {law} vs {cfg.controller.law}")
+    if hello.control_period != cfg.simulation.control_period:
+        diffs.append(f"control period (simulation.control_period) {hello.control_period} vs "
+                     f"{cfg.simulation.control_period} steps")
+    from hemsmc.codegen.config import ConfigError
+    from hemsmc.codegen.tables import choose_core_tables
+    try:
+        t = choose_core_tables(cfg)
+    except ConfigError:                # the config's own core is refused: no node counts to compare
+        t = None
+    if t is not None and (hello.n_Fc, hello.n_EI) != (t.n_Fc, t.n_EI):
+        diffs.append(f"core nodes (Fc x E_I) {hello.n_Fc} x {hello.n_EI} vs {t.n_Fc} x {t.n_EI}")
+    if not diffs:
+        return "m, real type, law, node counts and control period agree, so another value differs"
+    return "firmware vs config: " + ", ".join(diffs)
+
+
 def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
     """HELLO: refuse firmware of another protocol, config or real type."""
     hello = P.parse_hello(link.request(P.HELLO))
@@ -147,7 +174,8 @@ def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
         raise ConfigMismatch(f"firmware speaks protocol {hello.protocol}, the host {P.PROTOCOL_VERSION}")
     if hello.config_id != config_id(cfg):
         raise ConfigMismatch(f"firmware built from config {hello.config_id.hex()}…, this config is "
-                             f"{cfg.hash()[:16]}…: rebuild it (hemsmc generate / hil builds it)")
+                             f"{cfg.hash()[:16]}…: {hello_differences(hello, cfg)}; rebuild it "
+                             f"(hemsmc generate / hil builds it)")
     want_real = 4 if cfg.firmware.real == "float" else 8
     if hello.real_size != want_real or hello.dac_bits != cfg.dac.bits:
         raise ConfigMismatch(f"firmware has {hello.real_size}-byte reals and {hello.dac_bits} DAC bits, "

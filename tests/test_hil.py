@@ -140,7 +140,10 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
 
 def test_hil_rejects_the_paper_scheme(tmp_path):
     r = hemsmc("hil", "--config", str(SAMPLED1), "--out", str(tmp_path), "--native-pty", "--scheme", "paper")
-    assert r.returncode == 2 and "sampled scheme only" in r.stderr
+    assert r.returncode == 2 and "invalid choice: 'paper'" in r.stderr and "Traceback" not in r.stderr
+    # and its help offers only what it accepts
+    help_text = hemsmc("hil", "--help").stdout
+    assert "{sampled}" in help_text and "paper" not in help_text.split("--scheme")[1].split("--out")[0]
 
 
 def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):

@@ -1,0 +1,82 @@
+"""How a run is named and summed up in words: figure titles, run lines, percentages.
+
+One place for the wording, so a figure, a terminal line and the summary say the same thing.
+"""
+from __future__ import annotations
+
+
+def percent(x: float | None, digits: int = 2) -> str:
+    """A ratio as a percentage: 1.195 -> '119.50 %'."""
+    return "n/a" if x is None else f"{100 * x:.{digits}f} %"
+
+
+def law_label(law: str | None) -> str:
+    return {"paper": "law (21)", "discrete": "discrete law"}.get(law or "", f"law {law}")
+
+
+def rate_label(hz: float | None) -> str:
+    """Control rate: 1000 -> '1 kHz', 500 -> '500 Hz'."""
+    if hz is None:
+        return "? Hz"
+    return f"{hz / 1000:.4g} kHz" if hz >= 1000 else f"{hz:.4g} Hz"
+
+
+def case_label(case: str | None) -> str:
+    """'case1' -> 'case 1'; other names as they are."""
+    if case and case.startswith("case") and case[4:].isdigit():
+        return f"case {case[4:]}"
+    return case or ""
+
+
+def core_label(m: dict) -> str:
+    """'float core, 12 x 33 nodes' from the real type and node counts a run recorded."""
+    if m.get("real") is None:
+        return ""
+    nodes = (f", {m['core_n_Fc']} x {m['core_n_EI']} nodes" if m.get("core_n_Fc") is not None else "")
+    return f"{m['real']} {'core' if m.get('engine') != 'numpy' else 'inverse'}{nodes}"
+
+
+def run_title(m: dict) -> str:
+    """Figure title of a run: case, scheme, law, m, control rate, e_max, and who computed it."""
+    if not m:
+        return ""
+    parts = [case_label(m.get("case")), f"{m.get('scheme', '?')} scheme", law_label(m.get("law")),
+             f"m = {m.get('dac_bits', '?')}", f"{rate_label(m.get('control_rate_hz'))} control"]
+    if m.get("e_max") is not None:
+        parts.append(f"e_max {m['e_max']:.5g}")
+    who = m.get("engine", "?") + (f" ({core_label(m)})" if core_label(m) else "")
+    return " · ".join(p for p in parts if p) + "\n" + who
+
+
+def ratio_text(ratio: float) -> str:
+    """b·max|e| / e_max to two decimals, more where two would hide which side of 1 it is."""
+    return f"{ratio:.2f}" if abs(ratio - 1.0) >= 0.005 or ratio == 1.0 else f"{ratio:.4f}"
+
+
+def bound_text(m: dict) -> str:
+    """The inversion-error bound in words: held, or by how much it is exceeded."""
+    ratio = m.get("inv_err_bound_ratio")
+    if ratio is None:
+        return "bound held" if m.get("e_max_bound_held") else "bound NOT held"
+    if ratio <= 1.0:
+        return f"b·max|e| = {ratio_text(ratio)} e_max, bound held"
+    return f"b·max|e| = {ratio_text(ratio)} e_max, bound EXCEEDED"
+
+
+def run_line(m: dict) -> str:
+    """One line of a finished run for the terminal."""
+    head = " · ".join(p for p in (case_label(m.get("case")), m.get("engine"), f"{m.get('scheme')} scheme",
+                                  law_label(m.get("law")), f"m = {m.get('dac_bits')}",
+                                  f"{rate_label(m.get('control_rate_hz'))} control", core_label(m)) if p)
+    return (f"{head}: max rel err settled {percent(m['max_rel_err_settled'])}, rms {percent(m['rms_rel_err'])}, "
+            f"max|e| settled {m['max_abs_inv_err_settled']:.3g} ({bound_text(m)}), "
+            f"{m.get('control_updates')} updates in {m['wall_s']:.2f} s")
+
+
+def sci(x: float | None) -> str:
+    """Three significant digits, short exponent: 1.54e-06 -> '1.54e-6'."""
+    if x is None:
+        return "n/a"
+    text = f"{x:.3g}"
+    mantissa, sep, exp = text.partition("e")
+    return f"{mantissa}e{int(exp)}" if sep else text
