@@ -147,14 +147,16 @@ TREE_MAKEFILE = """\
 #   make qemu          QEMU alone, UART0 on 127.0.0.1:$(PORT) (ends with the make: Ctrl-C); then
 #   make hil           in another terminal: the HIL session against it
 #   make clean
-# Variables: PORT (default 4321), OUT (default hil-out), HEMSMC (default hemsmc).
+# Variables: PORT (default 4321), OUT (default hil-out), HEMSMC (default hemsmc), HIL_FLAGS (more
+# options of hemsmc hil, e.g. --no-figures).
 SHELL := /bin/bash
 HEMSMC ?= hemsmc
 PORT ?= 4321
 OUT ?= hil-out
 QEMU_FLAGS = -M {machine} -nographic -monitor none -icount shift={shift},sleep=off \\
 \t-serial tcp:127.0.0.1:$(PORT),server=on,wait=off,nodelay=on -kernel build/hemsmc.elf
-HIL = $(HEMSMC) hil --port socket://127.0.0.1:$(PORT) --config hemsmc_config.toml --out $(OUT)
+HIL_FLAGS ?=
+HIL = $(HEMSMC) hil --port socket://127.0.0.1:$(PORT) --config hemsmc_config.toml --out $(OUT) $(HIL_FLAGS)
 
 .PHONY: all qemu hil session clean
 all:

@@ -197,7 +197,8 @@ def cmd_calibrate(args) -> int:
     result.pop("metrics")
     result.pop("config")
     (out / "calibration.json").write_text(json.dumps(result, indent=2) + "\n")
-    plot_run(out)
+    with phase(f"figures of {out.name}"):
+        plot_run(out)
     print(f"e_max = {result['e_max']:.6g} after {len(result['iterations'])} iteration(s)"
           f"{'' if result['converged'] else ' (NOT converged)'}; see {out / 'calibration.json'}")
     return 0 if result["converged"] else 1

@@ -9,6 +9,7 @@ so the line is reused by the next phase; on a pipe or a file each phase is one p
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import time
 
@@ -22,6 +23,18 @@ def _interactive(stream) -> bool:
         return False
 
 
+def _size(stream) -> dict:
+    """{} (tqdm sizes the line) on a terminal that reports its size; 80 x 24 on one that reports 0
+    (a pseudo-terminal nobody sized), where tqdm would draw nothing."""
+    try:
+        size = os.get_terminal_size(stream.fileno())
+        if size.columns > 0 and size.lines > 0:
+            return {}
+    except (AttributeError, ValueError, OSError):
+        pass
+    return dict(ncols=80, nrows=24)
+
+
 @contextlib.contextmanager
 def phase(label: str, stream=None):
     """Say `label` while the block runs."""
@@ -30,7 +43,8 @@ def phase(label: str, stream=None):
         print(f"{label} ...", file=stream, flush=True)
         yield
         return
-    bar = tqdm(total=None, desc=label, file=stream, leave=False, bar_format="{desc} ... {elapsed}")
+    bar = tqdm(total=None, desc=label, file=stream, leave=False, bar_format="{desc} ... {elapsed}",
+               **_size(stream))
     try:
         yield
     finally:
@@ -56,7 +70,7 @@ class Progress:
             self._total = total
             if self.interactive:
                 self._bar = tqdm(total=total, desc=self.label, file=self.stream, leave=False,
-                                 unit=self.unit, mininterval=0.1)
+                                 unit=self.unit, mininterval=0.1, **_size(self.stream))
             else:
                 print(f"{self.label}: {total} {self.unit}s ...", file=self.stream, flush=True)
         if self._bar is not None:

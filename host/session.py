@@ -141,7 +141,8 @@ def config_id(cfg: Config) -> bytes:
 
 
 def hello_differences(hello: P.Hello, cfg: Config) -> str:
-    """What HELLO tells apart between the firmware and cfg, in words (firmware vs config)."""
+    """What HELLO tells apart between the firmware and cfg, in words (firmware vs config): m, real type,
+    law, control period, and, when those agree, the core's node counts."""
     real = {4: "float", 8: "double"}.get(hello.real_size, f"{hello.real_size}-byte")
     diffs = []
     if hello.dac_bits != cfg.dac.bits:
@@ -154,14 +155,15 @@ def hello_differences(hello: P.Hello, cfg: Config) -> str:
     if hello.control_period != cfg.simulation.control_period:
         diffs.append(f"control period (simulation.control_period) {hello.control_period} vs "
                      f"{cfg.simulation.control_period} steps")
-    from hemsmc.codegen.config import ConfigError
-    from hemsmc.codegen.tables import choose_core_tables
-    try:
-        t = choose_core_tables(cfg)
-    except ConfigError:                # the config's own core is refused: no node counts to compare
-        t = None
-    if t is not None and (hello.n_Fc, hello.n_EI) != (t.n_Fc, t.n_EI):
-        diffs.append(f"core nodes (Fc x E_I) {hello.n_Fc} x {hello.n_EI} vs {t.n_Fc} x {t.n_EI}")
+    if not diffs:                      # the node counts of the config's core take a moment to find
+        from hemsmc.codegen.config import ConfigError
+        from hemsmc.codegen.tables import choose_core_tables
+        try:
+            t = choose_core_tables(cfg)
+        except ConfigError:            # the config's own core is refused: no node counts to compare
+            t = None
+        if t is not None and (hello.n_Fc, hello.n_EI) != (t.n_Fc, t.n_EI):
+            diffs.append(f"core nodes (Fc x E_I) {hello.n_Fc} x {hello.n_EI} vs {t.n_Fc} x {t.n_EI}")
     if not diffs:
         return "m, real type, law, node counts and control period agree, so another value differs"
     return "firmware vs config: " + ", ".join(diffs)

@@ -1,0 +1,168 @@
+"""The experiment's report and the figures of a run: structure, links, titles, legends."""
+import json
+import re
+import subprocess
+import sys
+
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+
+from hemsmc.host.engines import ReferenceEngine  # noqa: E402
+from hemsmc.host.experiment import run_experiment  # noqa: E402
+from hemsmc.host.log import read_log, read_metrics  # noqa: E402
+from hemsmc.host.plots import FIGURES, figures  # noqa: E402
+from hemsmc.host.report import overview, readme  # noqa: E402
+from hemsmc.host.run import run_to_dir  # noqa: E402
+from helpers import CASE1, CASE2, ROOT, load  # noqa: E402
+
+SHORT = ["simulation.steps=1100"]          # 0.11 s: past the settle time, short enough for a test
+
+
+class CountingEngine(ReferenceEngine):
+    """The numpy engine, noting in `events` when a run starts."""
+
+    def __init__(self, events):
+        self.events = events
+
+    def execute(self, cfg, scheme, on_row, progress=None):
+        self.events.append(f"RUN m={cfg.dac.bits} {scheme} {cfg.controller.law}")
+        return super().execute(cfg, scheme, on_row, progress)
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiment") / "exp"
+    events = []
+    summary = run_experiment({"case1": CASE1}, out, CountingEngine(events), floor_bits=(6, 8),
+                             overrides=SHORT, report=events.append)
+    return out, summary, events
+
+
+def test_one_run_per_config_and_headings_before_their_runs(experiment):
+    out, summary, events = experiment
+    # the floor at the config's m is the first case's discrete run: referenced, not computed again
+    assert not (out / "floor_m8").exists() and (out / "floor_m6").is_dir()
+    assert [r["run"] for r in summary["floor"]] == ["floor_m6", "case1_sampled_discrete"]
+    runs = [e for e in events if e.startswith("RUN")]
+    cal = summary["calibration"].values()
+    assert len(runs) == len(summary["runs"]) - len(cal) + sum(len(c["iterations"]) for c in cal)
+    heading = next(i for i, e in enumerate(events) if e.startswith("== floor m = 6"))
+    assert events[heading + 1] == "RUN m=6 sampled discrete"
+    assert "not computed again" in next(e for e in events if e.startswith("== floor m = 8"))
+    # run and calibration lines give percentages as percentages
+    assert all(re.search(r"max rel err settled \d+\.\d\d %", e) for e in events if "max rel err" in e)
+
+
+def test_summary_reads_as_a_report(experiment):
+    out, summary, _ = experiment
+    md = (out / "summary.md").read_text()
+    headings = re.findall(r"^## (?:<a id=\"[^\"]+\"></a>)?(.+)$", md, re.M)
+    assert headings[0] == "Results" and headings[1] == "Overview"
+    anchors = set(re.findall(r'<a id="([^"]+)"></a>', md))
+    links = re.findall(r"\]\(#([^)]+)\)", md)
+    assert links and set(links) <= anchors
+    for run in summary["runs"]:
+        assert f"[{run}](#{run})" in md
+        section = md.split(f'### <a id="{run}"></a>{run}')[1].split("\n### ")[0]
+        assert [f"{run}/{f}" for f in FIGURES] == re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", section)
+    images = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert {overview.ERRORS, overview.FLOOR, overview.CALIBRATION} <= set(images)
+    assert all((out / i).exists() for i in images)
+    # the run table says where the inversion error leaves its bound
+    for run, r in summary["runs"].items():
+        row = next(line for line in md.splitlines() if line.startswith(f"| [{run}]"))
+        assert ("exceeded" in row) == (r["inv_err_bound_ratio"] > 1)
+    # one self-contained file for sharing: every image inlined
+    html = (out / "summary.html").read_text()
+    srcs = re.findall(r'<img src="([^"]+)"', html)
+    assert len(srcs) == len(images) and all(s.startswith("data:image/png;base64,") for s in srcs)
+
+
+def test_readme_tables_regenerate_from_the_output(experiment):
+    out, summary, _ = experiment
+    text = (out / "results.md").read_text()
+    assert text == readme.tables(json.loads((out / "summary.json").read_text()), out.name)
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "results_table.py"), str(out)], capture_output=True,
+                       text=True)
+    assert r.returncode == 0 and r.stdout == text
+    # every case run is a row, with its numbers; the floor runs are in the floor table
+    rows = [line for line in text.splitlines() if line.startswith("| case")]
+    assert len(rows) == 3
+    law21 = summary["runs"]["case1_sampled_law21"]
+    assert f"| case 1, sampled, law (21) | {100 * law21['max_rel_err_settled']:.2f} % |" in text
+    assert re.search(r"^\| m = 6 \| 1 kHz \|", text, re.M)
+
+
+def _suptitle(fig) -> str:
+    return fig._suptitle.get_text() if fig._suptitle else ""
+
+
+def test_every_figure_title_names_the_run(experiment):
+    out, summary, _ = experiment
+    for run in ("case1_sampled_law21", "floor_m6", "case1_paper"):
+        m = read_metrics(out / run / "metrics.json")
+        law = "law (21)" if m["law"] == "paper" else "discrete law"
+        want = [f"case {run[4]}" if run.startswith("case") else "case 1", f"{m['scheme']} scheme", law,
+                f"m = {m['dac_bits']}", "1 kHz control", f"e_max {m['e_max']:.5g}"]
+        for name, fig in figures(read_log(out / run / "log.csv"), m):
+            title = _suptitle(fig)
+            assert all(w in title for w in want), (run, name, title)
+            plt.close(fig)
+    fig = overview.floor_figure(summary)
+    assert all(w in _suptitle(fig) for w in ("case 1", "sampled scheme", "discrete law", "m = 6 … 8",
+                                             "1 kHz control", "e_max"))
+    for ax in overview.calibration_figure(summary).axes[:1]:
+        assert all(w in ax.get_title() for w in ("paper scheme", "law (21)", "m = 8", "1 kHz control", "e_max"))
+
+
+def _points_under_legends(fig) -> int:
+    """Data points of any line of fig drawn inside any legend's box."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.get_legend().get_window_extent(renderer) for ax in fig.axes if ax.get_legend()]
+    hidden = 0
+    for ax in fig.axes:
+        for line in ax.lines:
+            xy = ax.transData.transform(np.asarray(line.get_xydata(), dtype=float))
+            for box in boxes:
+                hidden += int(np.sum((xy[:, 0] >= box.x0) & (xy[:, 0] <= box.x1)
+                                     & (xy[:, 1] >= box.y0) & (xy[:, 1] <= box.y1)))
+    return hidden
+
+
+def test_legends_never_cover_data_where_tracking_is_lost(tmp_path):
+    # case 2 with law (21) in the sampled loop: the strain leaves the reference at the peaks
+    cfg = load(CASE2, "controller.e_max=1.9")
+    run_to_dir(cfg, ReferenceEngine(), tmp_path, "sampled", figures=False, case="case2")
+    log, m = read_log(tmp_path / "log.csv"), read_metrics(tmp_path / "metrics.json")
+    figs = figures(log, m)
+    assert sum(1 for _, f in figs for ax in f.axes if ax.get_legend()) >= 4
+    for name, fig in figs:
+        assert _points_under_legends(fig) == 0, name
+    # the check sees data under a legend placed in the axes, where it used to be
+    fig = figs[0][1]
+    fig.axes[0].legend(loc="upper right")
+    fig.axes[1].legend(loc="upper right")
+    assert _points_under_legends(fig) > 0
+    plt.close("all")
+
+
+def test_run_figures_mark_settle_time_bound_and_dac_code(tmp_path):
+    cfg = load(CASE1, "simulation.steps=1500", "controller.law=discrete", "dac.bits=6")
+    run_to_dir(cfg, ReferenceEngine(), tmp_path, "sampled", figures=False, case="case1")
+    log, m = read_log(tmp_path / "log.csv"), read_metrics(tmp_path / "metrics.json")
+    figs = dict(figures(log, m))
+    for name in ("fig1_strain.png", "fig3_inversion_error.png"):
+        labels = [t.get_text() for ax in figs[name].axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+        assert any("settled from t = 0.1 s" in t for t in labels), name
+    bound = [t.get_text() for t in figs["fig3_inversion_error.png"].axes[0].get_legend().get_texts()
+             if "e_max/b" in t.get_text()][0]
+    assert ("EXCEEDED" in bound) == (m["inv_err_bound_ratio"] > 1)
+    field = figs["fig4_field.png"]
+    assert any(ax.get_ylabel() == "DAC code" for ax in field.axes) or any(
+        getattr(c, "get_ylabel", lambda: "")() == "DAC code" for ax in field.axes for c in ax.child_axes)
+    plt.close("all")
