@@ -167,7 +167,8 @@ def test_every_recipe_of_the_generated_makefile_runs(tmp_path):
               timeout=120)                                                          # make session
     assert r.returncode == 0, r.stdout + r.stderr
     m = read_metrics(tmp_path / "session" / "metrics.json")
-    assert m["control_updates"] == 30 and m["link"]["retries"] == 0 and m["real"] == "float"
+    assert m["control_updates"] == 30 and m["link"]["retries"] == 0
+    assert (m["real"], m["core_n_Fc"], m["core_n_EI"]) == ("float", 12, 33)      # as HELLO announced them
     # make qemu in one terminal, make hil in another
     port = str(_free_port())
     qemu = subprocess.Popen(["make", "-C", str(tree), "qemu", f"PORT={port}"], stdout=subprocess.DEVNULL,
