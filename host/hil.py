@@ -28,9 +28,15 @@ def law_warning(cfg: Config, config_path) -> str | None:
     config written for the paper's implicit scheme runs there at many times its error."""
     if cfg.controller.law != "paper":
         return None
+    from hemsmc.codegen.config import shipped_configs
     path = Path(config_path)
     sampled = path.with_name(path.name.replace("paper_", "sampled_"))
-    use = (f"use {sampled}" if sampled != path and sampled.exists() else "add --set controller.law=discrete")
+    if sampled != path and path.exists() and sampled.exists():
+        use = f"use --config {sampled}"
+    elif sampled != path and sampled.name.removesuffix(".toml") in shipped_configs():
+        use = f"use --config {sampled.name.removesuffix('.toml')}"
+    else:
+        use = "add --set controller.law=discrete"
     scheme = (" (written for the paper's implicit scheme, simulation.scheme = \"paper\")"
               if cfg.simulation.scheme == "paper" else "")
     return (f"{path}{scheme} has controller.law = \"paper\", law (21); a session runs the sampled scheme, "

@@ -96,6 +96,7 @@ def test_hil_warns_for_law21_and_names_the_config(capsys, tmp_path):
     warning = law_warning(load(CASE1), "configs/paper_case1.toml")
     assert "configs/sampled_case1.toml" in warning and "law (21)" in warning
     assert law_warning(load(SAMPLED1), "configs/sampled_case1.toml") is None
+    assert "use --config sampled_case1" in law_warning(load(CASE1), "paper_case1")      # a shipped name
     # the warning comes first, before the session fails to connect
     status, _, err = _main(capsys, "hil", "--config", str(CASE1), "--out", str(tmp_path / "h"),
                            "--port", "socket://127.0.0.1:1")
