@@ -21,7 +21,7 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from hemsmc.codegen.config import Config, load
+from hemsmc.codegen.config import SHIPPED_DIR, Config, load
 
 from .calibrate import calibrate_e_max
 from .log import dac_half_level_strain, read_metrics
@@ -87,7 +87,7 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
     cases = {}
     for case, path in case_configs.items():
         cfg = load(path, overrides)
-        summary["cases"][case] = str(path)
+        summary["cases"][case] = _config_label(path)
         report(f"== {case}_paper: calibrating e_max from {cfg.controller.e_max:g}")
         cal = calibrate_e_max(cfg, engine, out / f"{case}_paper", "paper", report=report, case=case)
         summary["calibration"][case] = {k: v for k, v in cal.items() if k not in ("metrics", "config")}
@@ -129,6 +129,12 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
             (out / "summary.html").write_text(doc.html(out))
         (out / "results.md").write_text(readme.tables(summary, out.name))
     return summary
+
+
+def _config_label(path) -> str:
+    """A shipped config by its name (as --config takes it), any other by its path."""
+    path = Path(path)
+    return path.stem if path.parent.resolve() == SHIPPED_DIR.resolve() else str(path)
 
 
 def _with(cfg: Config, **sections) -> Config:
