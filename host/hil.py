@@ -17,7 +17,7 @@ from hemsmc.codegen.simulate import Plant, RunStats, run
 from .build import BuildError
 from .engines import built, core_info_of
 from .progress import phase
-from .session import Link, LinkError, RemoteController, explain_failure
+from .session import Link, LinkError, RemoteController, explain_failure, real_name
 from .transport import native_pty, open_url
 
 
@@ -70,8 +70,7 @@ class HilEngine:
         """Real type and node counts of the core, as the firmware announced them at HELLO."""
         if self.hello is None:
             return core_info_of(self.image.report) if self.image else {}
-        return dict(real={4: "float", 8: "double"}.get(self.hello.real_size, f"{self.hello.real_size}-byte"),
-                    core_n_Fc=self.hello.n_Fc, core_n_EI=self.hello.n_EI)
+        return dict(real=real_name(self.hello.real_size), core_n_Fc=self.hello.n_Fc, core_n_EI=self.hello.n_EI)
 
     @contextmanager
     def _port(self, cfg: Config):

@@ -140,10 +140,15 @@ def config_id(cfg: Config) -> bytes:
     return bytes.fromhex(cfg.hash()[:16])
 
 
+def real_name(real_size: int) -> str:
+    """The real type a HELLO's real size stands for."""
+    return {4: "float", 8: "double"}.get(real_size, f"{real_size}-byte")
+
+
 def hello_differences(hello: P.Hello, cfg: Config) -> str:
     """What HELLO tells apart between the firmware and cfg, in words (firmware vs config): m, real type,
     law, control period, and, when those agree, the core's node counts."""
-    real = {4: "float", 8: "double"}.get(hello.real_size, f"{hello.real_size}-byte")
+    real = real_name(hello.real_size)
     diffs = []
     if hello.dac_bits != cfg.dac.bits:
         diffs.append(f"m (dac.bits) {hello.dac_bits} vs {cfg.dac.bits}")
