@@ -136,7 +136,7 @@ def _points_under_legends(fig) -> int:
 
 def test_legends_never_cover_data_where_tracking_is_lost(tmp_path):
     # case 2 with law (21) in the sampled loop: the strain leaves the reference at the peaks
-    cfg = load(CASE2, "controller.e_max=1.9")
+    cfg = load(CASE2, "controller.e_max=1.8175")         # as the numpy calibration finds it
     run_to_dir(cfg, ReferenceEngine(), tmp_path, "sampled", figures=False, case="case2")
     log, m = read_log(tmp_path / "log.csv"), read_metrics(tmp_path / "metrics.json")
     figs = figures(log, m)
