@@ -127,7 +127,7 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
         (out / "summary.md").write_text(doc.markdown())
         if html:
             (out / "summary.html").write_text(doc.html(out))
-        (out / "results.md").write_text(readme.tables(summary, out.name))
+        (out / "results.md").write_text(readme.tables(summary, readme.out_label(out)))
     return summary
 
 

@@ -62,7 +62,13 @@ def tables(summary: dict, out_name: str = "DIR") -> str:
     return "\n".join(lines) + "\n"
 
 
+def out_label(directory: Path) -> str:
+    """The --out of the command line shown: the directory as given when relative, else its name."""
+    directory = Path(directory)
+    return directory.name if directory.is_absolute() else directory.as_posix()
+
+
 def tables_of(directory: Path) -> str:
     """tables() of an experiment directory's summary.json."""
     directory = Path(directory)
-    return tables(json.loads((directory / "summary.json").read_text()), directory.name)
+    return tables(json.loads((directory / "summary.json").read_text()), out_label(directory))
