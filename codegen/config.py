@@ -2,7 +2,10 @@
 
 Every key is required; an unknown key, a missing key, a wrong type or an
 unphysical value raises :class:`ConfigError` whose message names the key, the
-value and what is allowed. ``--set section.key=value`` overrides are parsed as
+value and what is allowed. The ranges below are physical (a PZT stack actuator
+driven by a DAC, simulated with a fixed step) and tight enough that every value
+they admit can be computed: no division by zero, no non-finite table entry, no
+unbounded allocation; what depends on several keys is checked in `_cross_checks`. ``--set section.key=value`` overrides are parsed as
 TOML values and validated exactly like the file.
 """
 from __future__ import annotations
@@ -52,23 +55,23 @@ class Material:
     P_R: tuple = _num(-10.0, 10.0, unit="C/m^2", length=3)
     eps_R: tuple = _num(-1e-1, 1e-1, length=3)
     d: tuple = _num(-1e-8, 1e-8, unit="m/V", length=3)
-    chi_sigma: float = _num(0.0, 1e-3, lo_open=True, unit="F/m")
-    s_E: float = _num(0.0, 1e-8, lo_open=True, unit="m^2/N")
+    chi_sigma: float = _num(1e-12, 1e-3, unit="F/m")
+    s_E: float = _num(1e-13, 1e-9, unit="m^2/N")
     sigma0: float = _num(-1e10, 0.0, unit="Pa")
-    gamma: float = _num(0.0, 1.0, lo_open=True, unit="m^3/J")
-    tau: float = _num(0.0, 1e6, lo_open=True, unit="s")
+    gamma: float = _num(1e-9, 1.0, unit="m^3/J")
+    tau: float = _num(1e-6, 1e3, unit="s")
 
 
 @dataclass(frozen=True)
 class Densities:
     """Lognormal mixture for the coercive force Fc, normal mixture for the interaction field E_I."""
-    Fc_median: float = _num(0.0, 1e9, lo_open=True, unit="J/m^3")
-    sigma_c: float = _num(0.0, 5.0, lo_open=True)
-    sigma_I: float = _num(0.0, 1e9, lo_open=True, unit="V/m")
-    Fc_scales: tuple = _num(0.0, 10.0, lo_open=True)
-    Fc_weights: tuple = _num(0.0, None, lo_open=True)
-    EI_scales: tuple = _num(0.0, 10.0, lo_open=True)
-    EI_weights: tuple = _num(0.0, None, lo_open=True)
+    Fc_median: float = _num(1e2, 1e9, unit="J/m^3")
+    sigma_c: float = _num(1e-2, 5.0)
+    sigma_I: float = _num(1e2, 1e8, unit="V/m")
+    Fc_scales: tuple = _num(1e-2, 10.0)
+    Fc_weights: tuple = _num(1e-6, 1e6)          # relative: normalised to a unit mixture
+    EI_scales: tuple = _num(1e-2, 10.0)
+    EI_weights: tuple = _num(1e-6, 1e6)
 
 
 @dataclass(frozen=True)
@@ -84,24 +87,24 @@ class Quadrature:
 
 @dataclass(frozen=True)
 class Actuator:
-    area: float = _num(0.0, 1.0, lo_open=True, unit="m^2")
-    length: float = _num(0.0, 10.0, lo_open=True, unit="m")
+    area: float = _num(1e-8, 1.0, unit="m^2")
+    length: float = _num(1e-4, 1.0, unit="m")
     stiffness: float = _num(0.0, 1e12, unit="N/m")
-    damping: float = _num(0.0, 1e12, lo_open=True, unit="N s/m")
+    damping: float = _num(1e-3, 1e12, unit="N s/m")
 
 
 @dataclass(frozen=True)
 class Dac:
     bits: int = _num(1, 16, integer=True)
-    field_min: float = _num(-1e9, 1e9, unit="V/m")
-    field_max: float = _num(-1e9, 1e9, unit="V/m")
+    field_min: float = _num(-1e8, 1e8, unit="V/m")    # beyond the breakdown field of any PZT
+    field_max: float = _num(-1e8, 1e8, unit="V/m")
 
 
 @dataclass(frozen=True)
 class Inverse:
     """Bisection inverse; the inverse model is the plant with relative errors on three density parameters."""
-    search_min: float = _num(-1e9, 1e9, unit="V/m")
-    search_max: float = _num(-1e9, 1e9, unit="V/m")
+    search_min: float = _num(-1e8, 1e8, unit="V/m")
+    search_max: float = _num(-1e8, 1e8, unit="V/m")
     tolerance: float = _num(0.0, 1e-2)
     Fc_median_error: float = _num(-0.9, 9.0)
     sigma_c_error: float = _num(-0.9, 9.0)
@@ -112,19 +115,19 @@ class Inverse:
 class Controller:
     """law 'paper' is (21); 'discrete' is the sampled-data sliding mode with disturbance estimation."""
     law: str = _choice("paper", "discrete")
-    lam: float = _num(0.0, 1e6, lo_open=True, unit="1/s")
-    eta: float = _num(0.0, 1e6, lo_open=True, unit="1/s")
+    lam: float = _num(1e-6, 1e6, unit="1/s")
+    eta: float = _num(1e-12, 1e6, unit="1/s")
     e_max: float = _num(0.0, 1e6, unit="1/s")
     disturbance_gain: float = _num(0.0, 1.0)
 
 
 @dataclass(frozen=True)
 class Simulation:
-    h: float = _num(0.0, 1.0, lo_open=True, unit="s")
+    h: float = _num(1e-8, 1e-2, unit="s")
     steps: int = _num(1, 10_000_000, integer=True)
-    control_period: int = _num(1, 100_000, integer=True)
+    control_period: int = _num(1, 1000, integer=True)   # steps; a SIM_ROWS frame carries one period
     scheme: str = _choice("paper", "sampled")
-    settle_time: float = _num(0.0, None, unit="s")
+    settle_time: float = _num(0.0, 1e5, unit="s")
     fixed_point_max_iter: int = _num(1, 10_000, integer=True)
     fixed_point_tol: float = _num(0.0, 1e-3)
 
@@ -137,6 +140,11 @@ class Reference:
     frequency: float = _num(0.0, 1e6, unit="Hz")
 
 
+# poling runs on the simulation step: at least this many steps per cycle, at most this many in all
+POLING_MIN_STEPS_PER_CYCLE = 20
+POLING_MAX_STEPS = 10_000_000
+
+
 @dataclass(frozen=True)
 class Initial:
     """'virgin': x+ = 1 where E_I > 0, x- = 1 where E_I < 0 (half each at E_I = 0), x90 = 0."""
@@ -147,8 +155,8 @@ class Initial:
 class Poling:
     """Preconditioning before t = 0, plant and inverse model alike: E = peak/2 (1 - cos 2 pi f t)."""
     enabled: bool = _bool()
-    peak_field: float = _num(0.0, 1e9, unit="V/m")
-    frequency: float = _num(0.0, 1e6, lo_open=True, unit="Hz")
+    peak_field: float = _num(0.0, 1e8, unit="V/m")
+    frequency: float = _num(1e-3, 1e6, unit="Hz")
     cycles: int = _num(1, 1000, integer=True)
 
 
@@ -164,12 +172,14 @@ class Firmware:
 
 @dataclass(frozen=True)
 class Link:
-    """Serial link of a HIL session; the firmware drives the safe field after safe_timeout of silence."""
+    """Serial link of a HIL session; the firmware drives the safe field after safe_timeout of silence.
+    Every try of a request ends before the firmware can go safe: timeout * (retries + 1) < safe_timeout
+    (`_cross_checks`), so a retry never reaches a target that has left the state it answered from."""
     baud: int = _num(300, 20_000_000, integer=True, unit="bit/s")
-    timeout: float = _num(0.0, 60.0, lo_open=True, unit="s")
+    timeout: float = _num(1e-3, 60.0, unit="s")
     retries: int = _num(0, 100, integer=True)
-    safe_timeout: float = _num(0.0, 60.0, lo_open=True, unit="s")
-    safe_field: float = _num(-1e9, 1e9, unit="V/m")
+    safe_timeout: float = _num(1e-3, 60.0, unit="s")
+    safe_field: float = _num(-1e8, 1e8, unit="V/m")
 
 
 @dataclass(frozen=True)
@@ -210,10 +220,8 @@ class Config:
         return hashlib.sha256(json.dumps(to_dict(self), sort_keys=True).encode()).hexdigest()
 
     def replace(self, **sections) -> "Config":
-        """A copy with whole sections replaced, checked again."""
-        cfg = dataclasses.replace(self, **sections)
-        _cross_checks(cfg)
-        return cfg
+        """A copy with whole sections replaced, every value checked again like a file's."""
+        return from_dict(to_dict(dataclasses.replace(self, **sections)))
 
 
 _SECTION_TYPES = {
@@ -327,6 +335,45 @@ def _cross_checks(cfg: Config) -> None:
         raise ConfigError(f"reference.amplitude = {cfg.reference.amplitude!r}: must be < reference.offset "
                           f"({cfg.reference.offset!r}) so that the reference strain stays positive "
                           f"(relative error is |eps - eps_d| / |eps_d|)")
+    _physical_cross_checks(cfg)
+
+
+MAX_POLE = 1e12                  # 1/s: a mechanical time constant of at least 1 ps
+LINK_PROBE_BYTES = 2 * 64        # a request and its answer, wire bytes of the largest control frames
+
+
+def _physical_cross_checks(cfg: Config) -> None:
+    """Constraints between sections: a computable actuator, a resolved reference and poling run,
+    and link timeouts the firmware's watchdog can honour."""
+    if not (abs(cfg.a) <= MAX_POLE and abs(cfg.b) <= MAX_POLE):
+        raise ConfigError(f"actuator.damping = {cfg.actuator.damping!r}: the actuator pole a = {cfg.a:.3g} 1/s, "
+                          f"gain b = {cfg.b:.3g} 1/s must have |a|, |b| <= {MAX_POLE:g} 1/s "
+                          f"(a = -(area + s_E length stiffness) / (s_E length damping))")
+    sim, ref = cfg.simulation, cfg.reference
+    period = sim.h * sim.control_period
+    if ref.frequency * period > 0.5:
+        raise ConfigError(f"reference.frequency = {ref.frequency!r}: must be <= {0.5 / period:g} Hz, half the "
+                          f"control rate 1 / (simulation.h * simulation.control_period)")
+    pol = cfg.poling
+    if pol.enabled:
+        per_cycle = 1.0 / (pol.frequency * sim.h)
+        if per_cycle < POLING_MIN_STEPS_PER_CYCLE:
+            raise ConfigError(f"poling.frequency = {pol.frequency!r}: must be <= "
+                              f"{1.0 / (POLING_MIN_STEPS_PER_CYCLE * sim.h):g} Hz, so that a poling cycle "
+                              f"takes >= {POLING_MIN_STEPS_PER_CYCLE} steps of simulation.h = {sim.h:g} s")
+        if pol.cycles * per_cycle > POLING_MAX_STEPS:
+            raise ConfigError(f"poling.frequency = {pol.frequency!r}: the poling run would take "
+                              f"{pol.cycles * per_cycle:.3g} steps of simulation.h; allowed: <= {POLING_MAX_STEPS} "
+                              f"(poling.cycles / (poling.frequency * simulation.h))")
+    link = cfg.link
+    if not link.timeout * (link.retries + 1) < link.safe_timeout:
+        raise ConfigError(f"link.timeout = {link.timeout!r}: every try of a request must end before the firmware "
+                          f"goes safe: link.timeout * (link.retries + 1) = {link.timeout * (link.retries + 1):g} s "
+                          f"must be < link.safe_timeout ({link.safe_timeout:g} s)")
+    wire = LINK_PROBE_BYTES * 10 / link.baud
+    if link.timeout <= wire:
+        raise ConfigError(f"link.timeout = {link.timeout!r}: must be > {wire:.3g} s, the time a request and "
+                          f"its answer take on the wire at link.baud = {link.baud} bit/s")
 
 
 def dac_field(cfg: Config, code):
@@ -398,6 +445,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {value_text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = value_text.strip()  # a bare word is a string, e.g. law=discrete
+    except RecursionError:
+        raise ConfigError(f"--set {path.strip()}: value nested too deeply") from None
     return parts, value
 
 
@@ -448,10 +497,29 @@ def resolve(path_or_name: str | Path) -> Path:
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
     """Read, override and validate a TOML config (a path or a shipped config's name)."""
     path = resolve(path)
+    text = read_text_file(path, "--config", ConfigError)
+    return from_dict(apply_overrides(_parse_toml(text, str(path)), overrides or []))
+
+
+def read_text_file(path: Path, what: str, error=ConfigError) -> str:
+    """The UTF-8 text of a file, or `error` saying in one line why not (missing, a directory, ...)."""
     try:
-        raw = tomllib.loads(path.read_text())
+        return Path(path).read_bytes().decode("utf-8")
     except FileNotFoundError:
-        raise ConfigError(f"--config {path}: no such file") from None
+        raise error(f"{what} {path}: no such file") from None
+    except IsADirectoryError:
+        raise error(f"{what} {path}: is a directory, not a file") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                    f"{exc.start})") from None
+    except OSError as exc:
+        raise error(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+
+
+def _parse_toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return from_dict(apply_overrides(raw, overrides or []))
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: nested too deeply to be a config (tables of numbers)") from None

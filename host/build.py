@@ -42,6 +42,14 @@ def cache_root() -> Path:
     return Path(os.environ.get("HEMSMC_CACHE", Path.home() / ".cache" / "hemsmc"))
 
 
+def sanitize_flags() -> list[str]:
+    """HEMSMC_SANITIZE=1: host builds with AddressSanitizer and UndefinedBehaviorSanitizer, every
+    finding fatal (the process aborts, the session fails naming it)."""
+    if os.environ.get("HEMSMC_SANITIZE", "0") in ("", "0"):
+        return []
+    return ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"]
+
+
 def warning_flags(real: str) -> list[str]:
     return WARNINGS + (FLOAT_WARNINGS if real == "float" else [])
 
@@ -80,7 +88,8 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build
     if target not in ("host", "mps2-an386"):
         raise BuildError(f"target {target!r}: must be 'host' or 'mps2-an386'")
     cc = find_compiler(target)
-    key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{_sources_digest()}".encode()).hexdigest()[:20]
+    extra = sanitize_flags() if target == "host" else []
+    key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
     directory = Path(cache or cache_root()) / f"{target}-{key}"
     binary = directory / ("hemsmc_native" if target == "host" else "hemsmc.elf")
     report_path = directory / "gen" / "hemsmc_report.json"
@@ -113,7 +122,7 @@ def _run(cmd: list[str], cwd: Path) -> None:
 
 def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
     fw = FIRMWARE_DIR
-    cmd = [cc, *warning_flags(cfg.firmware.real), "-O2", "-DHEMSMC_WITH_PLANT",
+    cmd = [cc, *warning_flags(cfg.firmware.real), *sanitize_flags(), "-O2", "-DHEMSMC_WITH_PLANT",
            f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
            "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES + BOARD_COMMON],
            str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -18,11 +19,14 @@ from hemsmc.codegen import config as config_mod
 from hemsmc.codegen.config import ConfigError
 
 from .build import BuildError
+from .inputs import InputError, check_out_dir, check_out_file, read_text, write_text_atomic
 from .progress import phase
+from .protocol import ProtocolError
 from .session import LinkError
+from .signals import Terminated, exit_status, stop_signals_raise
 
 
-class UsageError(Exception):
+class UsageError(InputError):
     """Bad command-line input (other than the config): one line, exit status 2."""
 
 
@@ -87,6 +91,7 @@ def _load_firmware_config(args) -> config_mod.Config:
 def cmd_generate(args) -> int:
     from hemsmc.codegen import render
     cfg = _load_firmware_config(args)
+    check_out_dir(Path(args.out))
     if args.target:
         from .build import export_tree
         with phase(f"generate and build the {args.target} tree"):
@@ -123,36 +128,37 @@ def cmd_hil(args) -> int:
     if warning:
         print(f"hemsmc: warning: {warning}", file=sys.stderr)
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
-    metrics = _run_engine(args, HilEngine(mode, args.port), "sampled")
-    link = metrics.get("link", {})
+    metrics = _run_engine(args, HilEngine(mode, args.port, wrap=_fault_wrapper(args)), "sampled")
+    link = dict(metrics.get("link", {}))
+    faults = link.pop("faults", None)
     print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
+    if faults:
+        print("faults injected " + json.dumps(faults["injected"]) + ", recovered " + json.dumps(faults["recovered"]))
     return 0
 
 
 def cmd_forward(args) -> int:
     from hemsmc.codegen.model import plant_model, prepared_state
     cfg = _load(args)
-    if not args.dt > 0:
-        raise UsageError(f"--dt {args.dt!r}: must be > 0 (s)")
-    fields = read_field_csv(Path(args.field))
+    if not 0 < args.dt <= FORWARD_MAX_DT:
+        raise UsageError(f"--dt {args.dt!r}: must be > 0 and <= {FORWARD_MAX_DT:g} (s)")
+    check_out_file(Path(args.out))
+    fields = read_field_csv(Path(args.field), (cfg.dac.field_min, cfg.dac.field_max))
     model = plant_model(cfg)
     eps_mat, _ = model.forward(fields, args.dt, prepared_state(model, cfg))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w") as f:
-        f.write("eps_mat\n")
-        for v in eps_mat:
-            f.write(f"{float(v)!r}\n")
+    if not np.all(np.isfinite(eps_mat)):
+        raise UsageError(f"--dt {args.dt!r}: the forward model gave a non-finite strain; nothing written")
+    write_text_atomic(Path(args.out), "eps_mat\n" + "".join(f"{float(v)!r}\n" for v in eps_mat))
     return 0
 
 
-def read_field_csv(path: Path) -> np.ndarray:
+FORWARD_MAX_DT = 1.0
+
+
+def read_field_csv(path: Path, field_range: tuple[float, float] | None = None) -> np.ndarray:
     """One column of fields in V/m, one row per step. Lines before the first number are headers;
-    blank lines and lines starting with '#' are skipped anywhere."""
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise UsageError(f"--field {path}: no such file") from None
+    blank lines and lines starting with '#' are skipped anywhere. field_range: the allowed fields."""
+    lines = read_text(path, "--field").splitlines()
     values, started = [], False
     for n, line in enumerate(lines, 1):
         text = line.strip()
@@ -166,6 +172,9 @@ def read_field_csv(path: Path) -> np.ndarray:
             continue
         if not np.isfinite(v):
             raise UsageError(f"--field {path}:{n}: {text!r} must be a finite field (V/m)")
+        if field_range and not field_range[0] <= v <= field_range[1]:
+            raise UsageError(f"--field {path}:{n}: {v:g} V/m must lie in the config's field range "
+                             f"[{field_range[0]:g}, {field_range[1]:g}] V/m (dac.field_min, dac.field_max)")
         values.append(v)
         started = True
     if not values:
@@ -176,12 +185,16 @@ def read_field_csv(path: Path) -> np.ndarray:
 def cmd_plot(args) -> int:
     from .plots import NEEDS_METRICS, plot_run
     run_dir = Path(args.dir)
-    if not (run_dir / "log.csv").exists():
+    if not (run_dir / "log.csv").is_file():
         raise UsageError(f"{run_dir}: no log.csv there")
     if not (run_dir / "metrics.json").exists():
         print(f"hemsmc: {run_dir}: no metrics.json there: the figures are drawn without "
               f"{', '.join(NEEDS_METRICS)}", file=sys.stderr)
-    for p in plot_run(run_dir):
+    try:
+        paths = plot_run(run_dir)
+    except (ValueError, OSError) as exc:
+        raise UsageError(str(exc).splitlines()[0]) from None
+    for p in paths:
         print(p)
     return 0
 
@@ -192,6 +205,12 @@ def cmd_calibrate(args) -> int:
     from .plots import plot_run
     cfg = _load(args)
     out = Path(args.out)
+    if not (np.isfinite(args.margin) and 0 <= args.margin <= 10):
+        raise UsageError(f"--margin {args.margin!r}: must be >= 0 and <= 10 (relative)")
+    if not 1 <= args.max_iter <= 1000:
+        raise UsageError(f"--max-iter {args.max_iter}: must be >= 1 and <= 1000")
+    if args.start is not None and not (np.isfinite(args.start) and 0 < args.start <= 1e6):
+        raise UsageError(f"--start {args.start!r}: must be > 0 and <= 1e+06 (1/s), as controller.e_max")
     result = calibrate_e_max(cfg, ENGINES[args.engine](), out, args.scheme, margin=args.margin,
                              max_iter=args.max_iter, start=args.start, case=Path(args.config).stem)
     result.pop("metrics")
@@ -280,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
     where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
+    _add_faults(p)
     p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
@@ -341,17 +361,47 @@ def _join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> l
     return out
 
 
+def _add_faults(p: argparse.ArgumentParser) -> None:
+    """--faults of a command with a link (hil; a streaming command takes it the same way)."""
+    from .link.faults import HELP
+    p.add_argument("--faults", metavar="corrupt=P,drop=P,dup=P,delay=S,seed=N", default=None, help=HELP)
+
+
+def _fault_wrapper(args):
+    """The port wrapper of --faults (None without it), validated against the config's link.timeout."""
+    if args.faults is None:
+        return None
+    from .link.faults import FaultInjection, FaultSpecError, parse_faults
+    try:
+        return FaultInjection(parse_faults(args.faults, _load(args).link.timeout))
+    except FaultSpecError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _say(exc: BaseException, text: str | None = None) -> None:
+    """One line on stderr: the message and its notes (e.g. where the partial log is)."""
+    text = "; ".join([" ".join((str(exc) if text is None else text).split()), *getattr(exc, "__notes__", [])])
+    print(f"hemsmc: {text}".encode("utf-8", "backslashreplace").decode("utf-8"), file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_join_negative_values(parser, sys.argv[1:] if argv is None else list(argv)))
     try:
-        return args.func(args)
-    except (ConfigError, UsageError, BuildError, LinkError, ConnectionError) as exc:
-        print(f"hemsmc: {exc}", file=sys.stderr)
+        with stop_signals_raise():
+            return args.func(args)
+    except (ConfigError, InputError, BuildError, LinkError, ProtocolError, ConnectionError) as exc:
+        _say(exc)
         return 2
-    except KeyboardInterrupt:
-        print("hemsmc: interrupted", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, Terminated) as exc:
+        _say(exc, "interrupted" if isinstance(exc, KeyboardInterrupt) else f"stopped by {exc}")
+        return exit_status(exc)
+    except (ArithmeticError, ValueError, MemoryError, RecursionError) as exc:
+        # what no up-front check caught: the inputs could not be computed; one line, status 2
+        if os.environ.get("HEMSMC_TRACEBACK"):
+            raise
+        _say(exc, f"cannot compute with these inputs ({type(exc).__name__}: {exc}); nothing written")
+        return 2
 
 
 if __name__ == "__main__":

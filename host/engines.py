@@ -17,6 +17,7 @@ from hemsmc.codegen.simulate import RunStats, reference_strain, run
 
 from .build import build, frame_max
 from .progress import phase
+from .protocol import ProtocolError
 from .session import Link, LinkError, NativeSimulation, explain_failure
 from .transport import native_pty
 
@@ -85,7 +86,7 @@ class NativeEngine:
                                     dac_code=r["code"], u=r["u"], inv_err=r["eps_mat"][i] - r["u"], s=r["s"]))
                     if progress:
                         progress(k + n, sim.steps)
-            except LinkError as exc:
+            except (LinkError, ProtocolError) as exc:
                 raise explain_failure(exc, proc) from exc
             finally:
                 self.link_stats = link.stats.summary()

@@ -21,9 +21,10 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from hemsmc.codegen.config import SHIPPED_DIR, Config, load
+from hemsmc.codegen.config import SHIPPED_DIR, Config, ConfigError, load
 
 from .calibrate import calibrate_e_max
+from .inputs import check_out_dir
 from .log import dac_half_level_strain, read_metrics
 from .plots import plot_run
 from .progress import phase
@@ -66,6 +67,8 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
                    report: Callable[[str], None] = print, floor: list[FloorVariant] | None = None,
                    html: bool = True) -> dict:
     out = Path(out)
+    variants = floor if floor is not None else floor_study(floor_bits)
+    _check_inputs(case_configs, out, variants, overrides)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"engine": engine.name, "cases": {}, "runs": {}, "calibration": {}, "floor": []}
     done: dict[tuple, str] = {}          # run identity -> directory name of the run computed for it
@@ -102,11 +105,8 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
         record(f"{case}_sampled_discrete", cases[case], "sampled", case)
 
     first = next(iter(case_configs))
-    for variant in (floor if floor is not None else floor_study(floor_bits)):
-        cfg = _with(cases[first], **variant.sections)
-        if cfg.dac.bits > cases[first].dac.bits:
-            # a host study: wide DACs need larger period-map tables than an MCU budget allows
-            cfg = _with(cfg, firmware=dict(flash_budget=max(cfg.firmware.flash_budget, HOST_FLASH_BUDGET)))
+    for variant in variants:
+        cfg = _floor_config(cases[first], variant)
         name = record(variant.name, cfg, "sampled", first, part="floor",
                       heading=f"== floor {variant.label} ({variant.name}: {first}, sampled, discrete law)")
         m = read_metrics(out / name / "metrics.json")
@@ -129,6 +129,30 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
             (out / "summary.html").write_text(doc.html(out))
         (out / "results.md").write_text(readme.tables(summary, readme.out_label(out)))
     return summary
+
+
+def _floor_config(base: Config, variant: FloorVariant) -> Config:
+    cfg = _with(base, **variant.sections)
+    if cfg.dac.bits > base.dac.bits:
+        # a host study: wide DACs need larger period-map tables than an MCU budget allows
+        cfg = _with(cfg, firmware=dict(flash_budget=max(cfg.firmware.flash_budget, HOST_FLASH_BUDGET)))
+    return cfg
+
+
+def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[FloorVariant], overrides) -> None:
+    """Everything the experiment will run, validated before the first run: the output directory,
+    each case's config, each floor variant (ConfigError naming the variant)."""
+    check_out_dir(out)
+    if not case_configs:
+        raise ConfigError("experiment: no case to run")
+    for path in case_configs.values():
+        load(path, overrides)
+    base = _with(load(next(iter(case_configs.values())), overrides), controller=dict(law="discrete"))
+    for variant in variants:
+        try:
+            _floor_config(base, variant)
+        except (ConfigError, TypeError) as exc:
+            raise ConfigError(f"floor {variant.label} ({variant.name}): {exc}") from None
 
 
 def _config_label(path) -> str:

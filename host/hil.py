@@ -17,6 +17,7 @@ from hemsmc.codegen.simulate import Plant, RunStats, run
 from .build import BuildError
 from .engines import built, core_info_of
 from .progress import phase
+from .protocol import ProtocolError
 from .session import Link, LinkError, RemoteController, explain_failure, real_name
 from .transport import native_pty, open_url
 
@@ -53,7 +54,7 @@ class HilEngine:
             raise ValueError(f"mode {mode!r}")
         self.mode, self.port_url, self.cache = mode, port, cache
         self.name = {"port": "hil-port", "qemu": "hil-qemu", "native-pty": "hil-native-pty"}[mode]
-        self.wrap = wrap              # optional port wrapper (fault injection in tests)
+        self.wrap = wrap              # optional port wrapper: fault injection (host/link/faults.py)
         self.link_stats = None
         self.image = None
         self.hello = None
@@ -105,10 +106,12 @@ class HilEngine:
                 controller = RemoteController(link, cfg, self.name)
                 self.hello = controller.hello
                 return run(cfg, controller, on_row, scheme="sampled", plant=Plant(cfg), progress=progress)
-            except LinkError as exc:
+            except (LinkError, ProtocolError) as exc:
                 raise explain_failure(exc, proc) from exc
             finally:
                 self.link_stats = link.stats.summary()
+                if hasattr(self.wrap, "report"):            # a FaultInjection (--faults)
+                    self.link_stats["faults"] = self.wrap.report(self.link_stats)
 
     def report(self, stats: RunStats) -> dict:
         """Cost of the target's updates: instructions under QEMU's -icount, microseconds natively."""

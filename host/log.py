@@ -19,19 +19,25 @@ from hemsmc.codegen.simulate import LOG_COLUMNS, RunStats
 
 
 class LogWriter:
+    """The file is created with the first row: a run refused before it starts leaves no log."""
+
     def __init__(self, path: Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "w", newline="", buffering=1)  # line-buffered: flushed per row
-        self._file.write(",".join(LOG_COLUMNS) + "\n")
+        self._file = None
         self.rows = 0
 
     def write(self, row: dict) -> None:
-        self._file.write(",".join(_fmt(row[c]) for c in LOG_COLUMNS) + "\n")
+        line = ",".join(_fmt(row[c]) for c in LOG_COLUMNS) + "\n"
+        if self._file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "w", newline="", buffering=1)  # line-buffered: flushed per row
+            self._file.write(",".join(LOG_COLUMNS) + "\n")
+        self._file.write(line)
         self.rows += 1
 
     def close(self) -> None:
-        self._file.close()
+        if self._file is not None:
+            self._file.close()
 
     def __enter__(self):
         return self
@@ -48,13 +54,20 @@ def _fmt(v) -> str:
 
 def read_log(path: Path) -> dict[str, np.ndarray]:
     """Columns of a log.csv as float arrays (a partial log reads as far as it goes)."""
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        header = next(reader, None)
-        if header != list(LOG_COLUMNS):
-            raise ValueError(f"{path}: not a hemsmc log (header {header!r})")
-        rows = [r for r in reader if len(r) == len(LOG_COLUMNS)]
-    data = np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header != list(LOG_COLUMNS):
+                raise ValueError(f"{path}: not a hemsmc log (header {header!r})")
+            rows = [r for r in reader if len(r) == len(LOG_COLUMNS)]
+        data = np.array(rows, dtype=float).reshape(-1, len(LOG_COLUMNS))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a hemsmc log (not UTF-8 text at offset {exc.start})") from None
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a hemsmc log ({exc})") from None
     return {c: data[:, i] for i, c in enumerate(LOG_COLUMNS)}
 
 

@@ -3,11 +3,14 @@
 Wire: 0x00, COBS(payload || crc32(payload) little-endian), 0x00. Payload: type u8, seq u8, body.
 The decoder takes any byte stream and returns whole valid payloads; every frame it
 has to drop (bad COBS, bad CRC, too short, too long) is counted, with the bytes it
-discarded, never silently lost.
+discarded, never silently lost. Every malformed message (wrong length, a value a
+real of the link cannot carry) raises :class:`ProtocolError`, the one error type
+of protocol faults.
 """
 from __future__ import annotations
 
 import binascii
+import math
 import struct
 from dataclasses import dataclass
 
@@ -23,6 +26,11 @@ SAFE_SILENCE = 1          # SAFE reason: no valid frame within link.safe_timeout
 ERRORS = {1: "unknown message type", 2: "bad length", 3: "input rejected (NaN, inf or out of range)",
           4: "unsupported on this target"}
 MAX_PAYLOAD = 4096
+FLT_MAX = 3.4028234663852886e38
+
+
+class ProtocolError(ValueError):
+    """A message that does not follow the protocol (length, field, value); one line, no traceback."""
 
 
 def crc32(data: bytes) -> int:
@@ -80,6 +88,7 @@ class FrameDecoder:
 
     def __init__(self, max_payload: int = MAX_PAYLOAD):
         self.buf = bytearray()
+        self.max_payload = max_payload
         self.max_wire = max_payload + 4 + (max_payload + 4) // 254 + 3
         self.stats = DecoderStats()
         self.overflow = False
@@ -109,7 +118,7 @@ class FrameDecoder:
         if not raw and not overflow:
             return None                       # bare delimiter
         decoded = None if overflow else cobs_decode(raw)
-        if decoded is None or len(decoded) < 6 or \
+        if decoded is None or not 6 <= len(decoded) <= self.max_payload + 4 or \
                 crc32(decoded[:-4]) != struct.unpack("<I", decoded[-4:])[0]:
             self.stats.frames_bad += 1
             self.stats.bytes_discarded += len(raw) + 1
@@ -139,18 +148,29 @@ HELLO_FORMAT = "<H8sBBHHBHHB"
 
 def parse_hello(body: bytes) -> Hello:
     if len(body) != struct.calcsize(HELLO_FORMAT):
-        raise ValueError(f"HELLO_ACK of {len(body)} bytes, expected {struct.calcsize(HELLO_FORMAT)}")
+        raise ProtocolError(f"HELLO_ACK of {len(body)} bytes, expected {struct.calcsize(HELLO_FORMAT)}")
     f = struct.unpack(HELLO_FORMAT, body)
     return Hello(*f[:9], has_plant=bool(f[9]))
 
 
 def real_format(real_size: int) -> str:
+    if real_size not in (4, 8):
+        raise ProtocolError(f"real size {real_size!r}: must be 4 (float) or 8 (double) bytes")
     return {4: "f", 8: "d"}[real_size]
 
 
+def pack_reals(real_size: int, **values: float) -> bytes:
+    """Reals of the link's size; NaN and inf pass (the target rejects them), a finite value beyond
+    the largest 4-byte real is refused here."""
+    for name, v in values.items():
+        if real_size == 4 and math.isfinite(v) and abs(v) > FLT_MAX:
+            raise ProtocolError(f"{name} = {v!r}: beyond the largest 4-byte real ({FLT_MAX:g})")
+    return struct.pack(f"<{len(values)}{real_format(real_size)}", *values.values())
+
+
 def pack_update(eps: float, eps_ref: float, eps_ref_dot: float, commit: bool, real_size: int) -> bytes:
-    r = real_format(real_size)
-    return struct.pack(f"<B3{r}", 1 if commit else 0, eps, eps_ref, eps_ref_dot)
+    return bytes([1 if commit else 0]) + pack_reals(real_size, eps=eps, eps_ref=eps_ref,
+                                                    eps_ref_dot=eps_ref_dot)
 
 
 def output_format(real_size: int) -> str:
@@ -158,18 +178,26 @@ def output_format(real_size: int) -> str:
     return f"<BH4{r}BI"         # status, code, field, u, s, eps_mat_est, evaluations, ticks
 
 
-def parse_response(body: bytes, real_size: int) -> dict:
+def _unpack_output(body: bytes, real_size: int) -> dict:
     fmt = output_format(real_size)
-    n = struct.calcsize(fmt)
-    if len(body) < n:
-        raise ValueError(f"RESPONSE of {len(body)} bytes, expected {n}")
-    _, code, field, u, s, est, evaluations, ticks = struct.unpack(fmt, body[:n])
+    _, code, field, u, s, est, evaluations, ticks = struct.unpack(fmt, body[:struct.calcsize(fmt)])
     return dict(code=code, field=field, u=u, s=s, eps_mat_est=est, evaluations=evaluations, ticks=ticks)
+
+
+def _expect_length(what: str, body: bytes, n: int) -> None:
+    if len(body) != n:
+        raise ProtocolError(f"{what} of {len(body)} bytes, expected {n}")
+
+
+def parse_response(body: bytes, real_size: int) -> dict:
+    _expect_length("RESPONSE", body, struct.calcsize(output_format(real_size)))
+    return _unpack_output(body, real_size)
 
 
 def parse_sim_rows(body: bytes, real_size: int, period: int) -> dict:
     n = struct.calcsize(output_format(real_size))
-    out = parse_response(body, real_size)
+    _expect_length("SIM_ROWS", body, n + 12 + 16 * period)
+    out = _unpack_output(body, real_size)
     iterations, cycle, cap, residual = struct.unpack("<HBBd", body[n:n + 12])
     rows = struct.unpack(f"<{2 * period}d", body[n + 12:n + 12 + 16 * period])
     out.update(iterations=iterations, cycle=bool(cycle), cap=bool(cap), residual_kept=residual,

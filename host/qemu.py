@@ -18,6 +18,7 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 
+from .signals import die_with_parent
 from .transport import stop_process
 
 QEMU = "qemu-system-arm"
@@ -100,7 +101,7 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
     # QEMU's output goes to a file, not a pipe, so it can never block on a full pipe.
     with tempfile.TemporaryFile() as log:
         process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=log,
-                                   stderr=subprocess.STDOUT)
+                                   stderr=subprocess.STDOUT, preexec_fn=die_with_parent)
         try:
             listening = _wait_listening(process, port, timeout)
             if listening:

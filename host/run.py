@@ -10,6 +10,7 @@ from pathlib import Path
 
 from hemsmc.codegen.config import Config
 
+from .inputs import check_out_dir, output_dir
 from .log import LogWriter, compute_metrics, read_log, write_metrics
 from .plots import plot_run
 from .progress import Progress, phase
@@ -18,18 +19,26 @@ from .progress import Progress, phase
 def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
                figures: bool = True, case: str = "") -> dict:
     """Run `engine` (host/engines.py), log and report; returns the metrics.
-    `case` names the run in its metrics and figure titles. A failing run leaves its partial log.csv."""
+    `case` names the run in its metrics and figure titles. A failing run leaves its partial log.csv
+    (the exception carries a note saying so); a run that fails before its first row leaves no
+    directory it created."""
     scheme = scheme or cfg.simulation.scheme
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out_dir)
     engine.prepare(cfg)
     progress = Progress(f"{engine.name} {scheme}: closed loop", unit="step")
-    start = time.perf_counter()
-    try:
-        with LogWriter(out_dir / "log.csv") as log:
+    with output_dir(out_dir) as wrote, LogWriter(out_dir / "log.csv") as log:
+        start = time.perf_counter()
+        try:
             stats = engine.execute(cfg, scheme, log.write, progress)
-    finally:
-        progress.close()
+        except BaseException as exc:
+            if log.rows:
+                wrote()
+                exc.add_note(f"partial log: {log.path} ({log.rows} of {cfg.simulation.steps} rows)")
+            raise
+        finally:
+            progress.close()
+        wrote()
     wall = time.perf_counter() - start
     metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, engine.name, scheme, case)
     if hasattr(engine, "core_info"):

@@ -14,6 +14,8 @@ import struct
 import time
 from dataclasses import asdict, dataclass, field
 
+import serial
+
 from hemsmc.codegen.config import Config
 from hemsmc.codegen.control import Measurement, Response
 
@@ -32,7 +34,7 @@ class ConfigMismatch(LinkError):
     """The firmware was built from another config, or is otherwise not what the host expects."""
 
 
-def explain_failure(exc: LinkError, proc) -> LinkError:
+def explain_failure(exc: Exception, proc) -> Exception:
     """A link failure, or TargetLost naming the exit status (and stderr) when the target process died."""
     if proc is None or proc.poll() is None:
         return exc
@@ -52,6 +54,7 @@ class LinkStats:
     bytes_discarded: int = 0
     stale_frames: int = 0        # valid frames answering an older request
     safe_reports: int = 0        # SAFE frames: the firmware drove its safe code
+    write_timeouts: int = 0      # writes the port did not finish within link.timeout
     rtt_s: list = field(default_factory=list)
 
     def summary(self) -> dict:
@@ -84,7 +87,12 @@ class Link:
             if attempt:
                 self.stats.retries += 1
             start = time.perf_counter()
-            self.port.write(frame)
+            try:
+                self.port.write(frame)
+            except serial.SerialTimeoutException:
+                self.stats.write_timeouts += 1     # maybe sent in part: its answer is awaited as usual
+            except (serial.SerialException, OSError) as exc:
+                raise LinkError(f"port write failed: {exc}") from None
             self.stats.frames_sent += 1
             reply = self._await(want, start + self.timeout)
             if reply is not None:
@@ -110,8 +118,11 @@ class Link:
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 return None
-            self.port.timeout = remaining
-            chunk = self.port.read(max(1, self.port.in_waiting))
+            try:
+                self.port.timeout = remaining
+                chunk = self.port.read(max(1, self.port.in_waiting))
+            except (serial.SerialException, OSError) as exc:
+                raise LinkError(f"port read failed: {exc}") from None
             if chunk:
                 self.pending += self.decoder.feed(chunk)
                 self.stats.crc_errors = self.decoder.stats.frames_bad

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import os
 import subprocess
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import serial
+
+from .signals import die_with_parent
 
 
 def open_url(url: str, baud: int = 115200, timeout: float = 1.0):
@@ -43,7 +46,7 @@ def native_pty(binary: Path, baud: int = 115200, timeout: float = 1.0):
     proc = None
     try:
         proc = subprocess.Popen([str(binary)], stdin=master, stdout=master, stderr=subprocess.PIPE,
-                                close_fds=True, start_new_session=True)
+                                close_fds=True, start_new_session=True, preexec_fn=die_with_parent)
         port = open_url(os.ttyname(slave), baud, timeout)
         try:
             yield port, proc
@@ -57,38 +60,77 @@ def native_pty(binary: Path, baud: int = 115200, timeout: float = 1.0):
 
 
 class FaultyPort:
-    """Fault injection around a port: bytes dropped, corrupted (one bit flipped) or duplicated, each
-    with probability rate/3, in both directions, from a seeded generator. Counts what it did."""
+    """Fault injection around a port, in both directions, from a seeded generator; counts what it did.
 
-    def __init__(self, port, rate: float, seed: int = 0):
+    unit="byte": each byte is dropped, corrupted (one bit flipped) or duplicated with probability
+    drop, corrupt, dup. unit="frame": the same per frame (a run of bytes up to its 0x00 delimiter,
+    held until the delimiter arrives; one bit of one byte flipped), and each frame is `delay`
+    seconds late. FaultyPort(port, rate, seed) spreads `rate` evenly over the three byte faults."""
+
+    def __init__(self, port, rate: float = 0.0, seed: int = 0, *, drop: float | None = None,
+                 corrupt: float | None = None, dup: float | None = None, delay: float = 0.0,
+                 unit: str = "byte"):
         import random
+        if unit not in ("byte", "frame"):
+            raise ValueError(f"unit {unit!r}: must be 'byte' or 'frame'")
         self.port = port
-        self.rate = rate
+        self.p_drop = rate / 3 if drop is None else drop
+        self.p_corrupt = rate / 3 if corrupt is None else corrupt
+        self.p_dup = rate / 3 if dup is None else dup
+        self.delay, self.unit = delay, unit
         self.rng = random.Random(seed)
-        self.injected = {"dropped": 0, "corrupted": 0, "duplicated": 0}
+        self._counts = {d: {"dropped": 0, "corrupted": 0, "duplicated": 0, "delayed": 0} for d in ("tx", "rx")}
+        self._held = {"tx": bytearray(), "rx": bytearray()}
 
-    def _mangle(self, data: bytes) -> bytes:
+    @property
+    def injected(self) -> dict:
+        """Counts of both directions together."""
+        return {k: self._counts["tx"][k] + self._counts["rx"][k] for k in ("dropped", "corrupted", "duplicated")}
+
+    def injected_by_direction(self) -> dict:
+        """tx: host to target, rx: target to host."""
+        return {d: dict(c) for d, c in self._counts.items()}
+
+    def _fault(self, unit: bytes, direction: str) -> bytes:
+        r, count = self.rng.random(), self._counts[direction]
+        if r < self.p_drop:
+            count["dropped"] += 1
+            return b""
+        if r < self.p_drop + self.p_corrupt:
+            count["corrupted"] += 1
+            out = bytearray(unit)
+            out[self.rng.randrange(len(out)) if len(out) > 1 else 0] ^= 1 << self.rng.randrange(8)
+            return bytes(out)
+        if r < self.p_drop + self.p_corrupt + self.p_dup:
+            count["duplicated"] += 1
+            return unit + unit
+        return unit
+
+    def _mangle(self, data: bytes, direction: str) -> bytes:
+        if self.unit == "byte":
+            return b"".join(self._fault(bytes([b]), direction) for b in data)
+        held = self._held[direction]
+        held += data
+        end = held.rfind(0) + 1
+        if not end:
+            return b""
         out = bytearray()
-        for byte in data:
-            r = self.rng.random()
-            if r < self.rate / 3:
-                self.injected["dropped"] += 1
-            elif r < 2 * self.rate / 3:
-                self.injected["corrupted"] += 1
-                out.append(byte ^ (1 << self.rng.randrange(8)))
-            elif r < self.rate:
-                self.injected["duplicated"] += 1
-                out += bytes([byte, byte])
-            else:
-                out.append(byte)
+        for frame in bytes(held[:end]).split(b"\x00")[:-1]:
+            # a bare delimiter passes as it is; a frame with its delimiter may meet a fault
+            out += self._fault(frame + b"\x00", direction) if frame else b"\x00"
+            if frame and self.delay:
+                self._counts[direction]["delayed"] += 1
+        del held[:end]
+        if out and self.delay:
+            time.sleep(self.delay)
         return bytes(out)
 
     def write(self, data: bytes) -> int:
-        self.port.write(self._mangle(data))
+        self.port.write(self._mangle(data, "tx"))
         return len(data)
 
     def read(self, n: int = 1) -> bytes:
-        return self._mangle(self.port.read(n))
+        return self._mangle(self.port.read(n), "rx")
 
     @property
     def in_waiting(self) -> int:

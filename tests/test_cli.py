@@ -9,7 +9,7 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path):
     r = hemsmc("simulate", "--config", str(CASE1), "--out", str(tmp_path), "--set", "material.tau=-1")
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
-    assert "material.tau" in r.stderr and "> 0" in r.stderr
+    assert "material.tau" in r.stderr and ">= 1e-06" in r.stderr
     r = hemsmc("simulate", "--config", str(tmp_path / "nope.toml"), "--out", str(tmp_path))
     assert r.returncode == 2 and "no such file" in r.stderr
 

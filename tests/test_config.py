@@ -35,16 +35,16 @@ def test_override_parses_toml_values_and_bare_words():
 
 
 @pytest.mark.parametrize("override, words", [
-    ("material.tau=0", ["material.tau", "0", "> 0"]),
-    ("material.tau=-1", ["material.tau", "-1", "> 0"]),
-    ("densities.sigma_c=0", ["densities.sigma_c", "> 0"]),
-    ("densities.sigma_I=-2", ["densities.sigma_I", "> 0"]),
+    ("material.tau=0", ["material.tau", "0", ">= 1e-06", "(s)"]),
+    ("material.tau=-1", ["material.tau", "-1", ">= 1e-06"]),
+    ("densities.sigma_c=0", ["densities.sigma_c", ">= 0.01"]),
+    ("densities.sigma_I=-2", ["densities.sigma_I", ">= 100", "V/m"]),
     ("dac.bits=0", ["dac.bits", ">= 1", "<= 16"]),
     ("dac.bits=17", ["dac.bits", "17", "<= 16"]),
     ("dac.bits=8.5", ["dac.bits", "integer"]),
     ("inverse.search_max=3e6", ["inverse.search_max", "DAC range"]),
     ("inverse.search_min=2e6", ["inverse.search_max", "> inverse.search_min"]),
-    ("simulation.h=0", ["simulation.h", "> 0"]),
+    ("simulation.h=0", ["simulation.h", ">= 1e-08", "<= 0.01"]),
     ("simulation.steps=5005", ["simulation.steps", "multiple"]),
     ("quadrature.n_Fc=10", ["quadrature.n_Fc", "multiple"]),
     ("material.P_R=[0.1, 0.2]", ["material.P_R", "3 numbers"]),

@@ -43,7 +43,8 @@ def test_qemu_session_matches_the_native_run(path, cache, tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     require_tool("cc")
-    cfg = load(path)
+    # a host timeout with room for a loaded machine: here a late answer must not count as a retry
+    cfg = load(path, "link.timeout=1.0", "link.safe_timeout=5.0")
     engine = HilEngine("qemu", cache=cache)
     metrics = run_to_dir(cfg, engine, tmp_path / "qemu", "sampled", figures=False)
     assert metrics["control_updates"] == 500 and metrics["steps"] == 5000
@@ -69,7 +70,7 @@ def test_qemu_session_matches_the_native_run(path, cache, tmp_path):
 
 def test_native_pty_session_survives_a_noisy_link(cache):
     require_tool("cc")
-    cfg = load(SAMPLED1, "link.timeout=0.05", "link.retries=20", "simulation.steps=2000")
+    cfg = load(SAMPLED1, "link.timeout=0.05", "link.retries=20", "link.safe_timeout=2.0", "simulation.steps=2000")
     clean = _rows(HilEngine("native-pty", cache=cache), cfg)
     faults = []
 
@@ -103,7 +104,9 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
     require_tool("cc")
     # QEMU's clock is virtual: 2^0 ns per instruction, and a polling loop of MMIO reads runs at only
     # tens of MIPS on a loaded host, so its silence is set in instructions (5 ms = 5e6)
-    cfg = load(SAMPLED1, f"link.safe_timeout={0.005 if target == 'qemu' else 0.05}")
+    # the config's own tries must end before its safe state (link.timeout * (retries + 1) < safe_timeout)
+    cfg = load(SAMPLED1, f"link.safe_timeout={0.005 if target == 'qemu' else 0.05}", "link.baud=2000000",
+               f"link.timeout={0.001 if target == 'qemu' else 0.01}", "link.retries=3")
     with contextlib.ExitStack() as stack:
         if target == "qemu":
             require_tool("arm-none-eabi-gcc")
@@ -173,25 +176,63 @@ def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
     assert hello.dac_bits == 8 and hello.real_size == 4 and not hello.has_plant
 
 
-def test_ctrl_c_leaves_no_qemu_behind(tmp_path):
-    require_tool("arm-none-eabi-gcc")
-    require_tool("qemu-system-arm")
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(c) for c in f.read().split()]
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie, waiting for its parent to collect it, no longer runs)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _session_under_way(cache, tmp_path, *args):
+    """`hemsmc hil ARGS` in a process of its own, once 2 kB of log.csv are on disk; and its children."""
     import os
-    import signal
     import sys
-    env = dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache"))
-    cfg = load(SAMPLED1)
-    elf = build(cfg, "mps2-an386", tmp_path / "cache").binary      # built before, so the session starts at once
-    proc = subprocess.Popen([sys.executable, "-m", "hemsmc", "hil", "--qemu", "--config", str(SAMPLED1),
-                             "--out", str(tmp_path / "run"), "--no-figures"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while not (tmp_path / "run" / "log.csv").exists() or (tmp_path / "run" / "log.csv").stat().st_size < 2000:
+    log = tmp_path / "run" / "log.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "hemsmc", "hil", *args, "--config", str(SAMPLED1),
+                             "--out", str(tmp_path / "run"), "--no-figures"],
+                            env=dict(os.environ, HEMSMC_CACHE=str(cache)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not log.exists() or log.stat().st_size < 2000:
         assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
         time.sleep(0.05)
-    assert _qemu_left(elf)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=20)
-    assert proc.returncode == 130 and "interrupted" in err
-    assert not _qemu_left(elf)
-    assert read_log(tmp_path / "run" / "log.csv")["t"].size > 0
+    children = _children(proc.pid)
+    assert children and all(_alive(p) for p in children)
+    return proc, children, log
+
+
+@pytest.mark.parametrize("sig, status, word", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "SIGTERM"),
+                                               ("SIGHUP", 129, "SIGHUP")])
+def test_stop_signals_leave_no_process_and_the_partial_log(sig, status, word, cache, tmp_path):
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    import signal
+    build(load(SAMPLED1), "mps2-an386", cache)          # built before, so the session starts at once
+    proc, qemu_pids, log = _session_under_way(cache, tmp_path, "--qemu")
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == status, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and word in lines[0] and "partial log" in lines[0], err
+    assert not any(_alive(p) for p in qemu_pids)
+    rows = read_log(log)["t"].size
+    assert rows > 0 and f"({rows} of 5000 rows)" in lines[0]
+
+
+def test_sigterm_ends_the_native_firmware_too(cache, tmp_path):
+    require_tool("cc")
+    import signal
+    build(load(SAMPLED1), "host", cache)
+    proc, firmware, log = _session_under_way(cache, tmp_path, "--native-pty", "--faults", "delay=0.002")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "SIGTERM" in err and err.count("\n") == 1, err
+    assert not any(_alive(p) for p in firmware)
+    assert read_log(log)["t"].size > 0

@@ -109,3 +109,33 @@ def test_link_retries_counts_and_gives_up():
     silent = Echo(drop_first=10)
     with pytest.raises(TargetLost, match="after 2 tries"):
         Link(silent, timeout=0.02, retries=1).request(P.HELLO)
+
+
+def test_malformed_messages_raise_the_protocol_error():
+    real, period = 4, 10
+    n = struct.calcsize(P.output_format(real))
+    good = bytes(n + 12 + 16 * period)
+    assert len(P.parse_sim_rows(good, real, period)["eps"]) == period
+    for body in (good[:-1], good[:n + 5], good[:n], b""):          # short: struct.error before
+        with pytest.raises(P.ProtocolError, match="SIM_ROWS of"):
+            P.parse_sim_rows(body, real, period)
+    with pytest.raises(P.ProtocolError, match="SIM_ROWS of"):
+        P.parse_sim_rows(good + b"\x00", real, period)
+    with pytest.raises(P.ProtocolError, match=f"RESPONSE of {n + 1} bytes, expected {n}"):
+        P.parse_response(bytes(n + 1), real)                        # too long: accepted before
+    with pytest.raises(P.ProtocolError, match="HELLO_ACK of 3 bytes"):
+        P.parse_hello(b"abc")
+    # beyond FLT_MAX with 4-byte reals: OverflowError before; NaN and inf still go (the target rejects them)
+    with pytest.raises(P.ProtocolError, match=r"eps_ref = 1e\+39: beyond the largest 4-byte real"):
+        P.pack_update(3e-4, 1e39, 0.0, True, 4)
+    assert len(P.pack_update(float("nan"), float("inf"), -float("inf"), True, 4)) == 13
+    assert len(P.pack_update(1e39, 1e300, 0.0, True, 8)) == 25
+
+
+def test_decoder_limits_the_payload_not_only_the_wire():
+    payload = bytes([P.RESPONSE, 1]) + b"\x01" * (P.MAX_PAYLOAD - 1)    # one byte over MAX_PAYLOAD
+    wire = P.encode_frame(payload)
+    dec = P.FrameDecoder()
+    assert len(wire) - 2 <= dec.max_wire           # the wire fits: accepted before
+    assert dec.feed(wire) == [] and dec.stats.frames_bad == 1
+    assert dec.feed(P.encode_frame(payload[:-1])) == [payload[:-1]]

@@ -1,0 +1,1 @@
+"""The serial link's helpers shared by the commands that open one (hil, and any streaming command)."""
