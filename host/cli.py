@@ -183,18 +183,19 @@ def read_field_csv(path: Path, field_range: tuple[float, float] | None = None) -
 
 
 def cmd_plot(args) -> int:
+    from .log import read_log
     from .plots import NEEDS_METRICS, plot_run
     run_dir = Path(args.dir)
     if not (run_dir / "log.csv").is_file():
         raise UsageError(f"{run_dir}: no log.csv there")
+    try:
+        read_log(run_dir / "log.csv")         # a bad log is refused before anything is said or drawn
+    except (ValueError, OSError) as exc:
+        raise UsageError(str(exc).splitlines()[0]) from None
     if not (run_dir / "metrics.json").exists():
         print(f"hemsmc: {run_dir}: no metrics.json there: the figures are drawn without "
               f"{', '.join(NEEDS_METRICS)}", file=sys.stderr)
-    try:
-        paths = plot_run(run_dir)
-    except (ValueError, OSError) as exc:
-        raise UsageError(str(exc).splitlines()[0]) from None
-    for p in paths:
+    for p in plot_run(run_dir):
         print(p)
     return 0
 

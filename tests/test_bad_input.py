@@ -127,7 +127,10 @@ def test_what_fails_deeper_is_still_one_line(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(render, "generate", broken)
     assert cli.main(["generate", "--config", S1, "--out", str(tmp_path / "g")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "ZeroDivisionError" in err and "nothing written" in err
+    # after the phase lines ("generate the core ..."), the error: one line, the last
+    assert "Traceback" not in err and [line for line in err.splitlines() if line.startswith("hemsmc:")] == \
+        err.splitlines()[-1:]
+    assert "ZeroDivisionError" in err and "nothing written" in err
     assert not (tmp_path / "g").exists()
 
 

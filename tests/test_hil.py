@@ -219,8 +219,9 @@ def test_stop_signals_leave_no_process_and_the_partial_log(sig, status, word, ca
     proc.send_signal(getattr(signal, sig))
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == status, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and word in lines[0] and "partial log" in lines[0], err
+    lines = [line for line in err.strip().splitlines() if line.startswith("hemsmc:")]   # not the phases
+    assert len(lines) == 1 and lines[0] == err.strip().splitlines()[-1], err
+    assert word in lines[0] and "partial log" in lines[0], err
     assert not any(_alive(p) for p in qemu_pids)
     rows = read_log(log)["t"].size
     assert rows > 0 and f"({rows} of 5000 rows)" in lines[0]
@@ -233,6 +234,7 @@ def test_sigterm_ends_the_native_firmware_too(cache, tmp_path):
     proc, firmware, log = _session_under_way(cache, tmp_path, "--native-pty", "--faults", "delay=0.002")
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 143 and "SIGTERM" in err and err.count("\n") == 1, err
+    errors = [line for line in err.splitlines() if line.startswith("hemsmc:")]
+    assert proc.returncode == 143 and len(errors) == 1 and "SIGTERM" in errors[0] and "Traceback" not in err, err
     assert not any(_alive(p) for p in firmware)
     assert read_log(log)["t"].size > 0
