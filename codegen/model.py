@@ -1,5 +1,8 @@
 """Homogenized energy model with 90-degree switching (paper eqs. 1-8) and the actuator (11).
 
+Outputs: the macroscopic strain eps_mat and polarization P of (7), both affine in
+the density-weighted sums A = sum w x+, B = sum w x- at a given field.
+
 Phase fractions are stepped by implicit Euler on the linear system (1) with
 the field held over the step. Implicit Euler is chosen because (I - hQ) of a
 rate (generator) matrix Q is an M-matrix whose inverse is non-negative with
@@ -97,6 +100,17 @@ def strain_from_fractions(k: dict, weight: np.ndarray, state: "PhaseFractions", 
     return k["K0"] + k["KA"] * A + k["KB"] * B + E * (k["D0"] + k["DA"] * A + k["DB"] * B)
 
 
+def polarization_coefficients(mat: Material) -> dict:
+    """P = d(E) sigma0 + chi E + P_irr (eqs. 5-8) in the form of strain_coefficients:
+    P = K0 + KA A + KB B + E (D0 + DA A + DB B), A = sum w x+, B = sum w x-  [C/m^2]."""
+    d, p = mat.d, mat.P_R
+    return dict(K0=d[2] * mat.sigma0 + p[2], KA=(d[0] - d[2]) * mat.sigma0 + p[0] - p[2],
+                KB=(d[1] - d[2]) * mat.sigma0 + p[1] - p[2], D0=mat.chi_sigma, DA=0.0, DB=0.0)
+
+
+OUTPUTS = ("eps_mat", "P")
+
+
 class HemModel:
     """The material model on a fixed quadrature: rates, phase-fraction steps and eps_mat."""
 
@@ -106,6 +120,7 @@ class HemModel:
         # constants of the hot path, computed once
         self.force = switching_force_coefficients(mat)
         self.strain_k = strain_coefficients(mat)
+        self.polarization_k = polarization_coefficients(mat)
 
     def rates(self, E: float) -> np.ndarray:
         """Transition rates p_ab (eq. 2) for RATE_PAIRS at every node, shape (4, n)  [1/s]."""
@@ -128,6 +143,10 @@ class HemModel:
         """eps_mat(E) = s^E sigma0 + d(E) E + eps_irr(E) (eqs. 5, 7, 8)."""
         return strain_from_fractions(self.strain_k, self.nodes.weight, state, E)
 
+    def polarization(self, state: PhaseFractions, E: float) -> float:
+        """P(E) = d(E) sigma0 + chi^sigma E + P_irr(E) (eqs. 5, 7, 8)  [C/m^2]."""
+        return strain_from_fractions(self.polarization_k, self.nodes.weight, state, E)
+
     def initial_state(self, kind: str = "virgin") -> PhaseFractions:
         """Virgin state: x+ = 1 where E_I > 0, x- = 1 where E_I < 0, half each at E_I = 0."""
         if kind != "virgin":
@@ -138,10 +157,24 @@ class HemModel:
 
     def forward(self, fields, h: float, state: PhaseFractions) -> tuple[np.ndarray, PhaseFractions]:
         """eps_mat after each step of a field sequence (one implicit Euler step per value)."""
-        out = np.empty(len(fields))
-        for k, E in enumerate(fields):
-            state = self.step(state, float(E), h)
-            out[k] = self.strain(state, float(E))
+        out, state = self.forward_outputs(fields, h, state, ("eps_mat",))
+        return out["eps_mat"], state
+
+    def forward_outputs(self, fields, h, state: PhaseFractions,
+                        outputs=OUTPUTS) -> tuple[dict, PhaseFractions]:
+        """The outputs asked for ("eps_mat", "P") after each step of a field sequence, one implicit Euler
+        step per value; h is one step size or one per value (non-uniform sampling)."""
+        for name in outputs:
+            if name not in OUTPUTS:
+                raise ValueError(f"unknown output {name!r}; allowed: {', '.join(OUTPUTS)}")
+        fields = np.asarray(fields, dtype=float)
+        steps = np.broadcast_to(np.asarray(h, dtype=float), fields.shape)
+        coeffs = {"eps_mat": self.strain_k, "P": self.polarization_k}
+        out = {name: np.empty(len(fields)) for name in outputs}
+        for k, (E, hk) in enumerate(zip(fields.tolist(), steps.tolist())):
+            state = self.step(state, E, hk)
+            for name in outputs:
+                out[name][k] = strain_from_fractions(coeffs[name], self.nodes.weight, state, E)
         return out, state
 
 

@@ -129,20 +129,29 @@ def cmd_hil(args) -> int:
     return 0
 
 
+FORWARD_COLUMNS = ("t", "E", "eps_mat", "P")
+
+
 def cmd_forward(args) -> int:
     from hemsmc.codegen.model import plant_model, prepared_state
     cfg = _load(args)
     if not args.dt > 0:
         raise UsageError(f"--dt {args.dt!r}: must be > 0 (s)")
+    columns = [c.strip() for c in args.output.split(",")]
+    for c in columns:
+        if c not in FORWARD_COLUMNS:
+            raise UsageError(f"--output {args.output!r}: column {c!r} unknown; allowed: {', '.join(FORWARD_COLUMNS)}")
     fields = read_field_csv(Path(args.field))
     model = plant_model(cfg)
-    eps_mat, _ = model.forward(fields, args.dt, prepared_state(model, cfg))
+    outputs = tuple(c for c in columns if c in ("eps_mat", "P"))
+    values, _ = model.forward_outputs(fields, args.dt, prepared_state(model, cfg), outputs)
+    values.update(t=args.dt * np.arange(1, len(fields) + 1), E=fields)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out, "w") as f:
-        f.write("eps_mat\n")
-        for v in eps_mat:
-            f.write(f"{float(v)!r}\n")
+        f.write(",".join(columns) + "\n")
+        for row in zip(*(values[c].tolist() for c in columns)):
+            f.write(",".join(repr(v) for v in row) + "\n")
     return 0
 
 
@@ -286,7 +295,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.add_argument("--field", required=True, help="CSV, one field (V/m) per line; header lines allowed")
     p.add_argument("--dt", required=True, type=float, help="time step (s)")
-    p.add_argument("--out", required=True, help="output CSV: header 'eps_mat', one value per step")
+    p.add_argument("--out", required=True, help="output CSV: a header of the columns, one row per step")
+    p.add_argument("--output", default="eps_mat", metavar="COL[,COL...]",
+                   help="columns to write, of t (end of the step, s), E (V/m), eps_mat, P (C/m^2); "
+                        "default eps_mat")
     p.set_defaults(func=cmd_forward)
 
     p = sub.add_parser("plot", help="redraw the figures of a run directory from its log.csv")
