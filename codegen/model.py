@@ -95,8 +95,11 @@ def strain_coefficients(mat: Material) -> dict:
 
 def strain_from_fractions(k: dict, weight: np.ndarray, state: "PhaseFractions", E: float) -> float:
     """eps_mat from the density-weighted sums A = sum w x+, B = sum w x- (see strain_coefficients)."""
-    A = float(np.dot(weight, state.x_plus))
-    B = float(np.dot(weight, state.x_minus))
+    return output_from_sums(k, float(np.dot(weight, state.x_plus)), float(np.dot(weight, state.x_minus)), E)
+
+
+def output_from_sums(k: dict, A, B, E):
+    """K0 + KA A + KB B + E (D0 + DA A + DB B): eps_mat or P (coefficients k) from the weighted sums."""
     return k["K0"] + k["KA"] * A + k["KB"] * B + E * (k["D0"] + k["DA"] * A + k["DB"] * B)
 
 

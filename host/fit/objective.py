@@ -1,0 +1,173 @@
+"""The model of several parameter sets side by side, and the weighted residuals of a fit.
+
+All sets share the node counts, the poling run and the data's field; their nodes are laid end to
+end, so one pass over the samples evaluates the base point or every finite-difference column of the
+Jacobian together. The step is codegen.model's (rates (2)-(4), implicit Euler on (1)) rearranged for
+numpy speed, where the cost is the element operations: F/Fc = a E + b with a, b per pair and node,
+exp(-gamma Delta G) / tau = exp(g (1 - clip(F/Fc))^2 + l), in place, and the 2 x 2 implicit system
+solved by Cramer's rule. tests/test_fit.py checks it against HemModel.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hemsmc.codegen.config import Config
+from hemsmc.codegen.model import Actuator, inverse_model, output_from_sums, plant_model, poling_field
+
+from .data import LoopData
+from .params import Param, apply
+
+FD_STEP = 1e-6   # finite-difference step in the fitted coordinates (relative for log-scale keys)
+
+
+class BatchModel:
+    """eps_mat and P of S configs on the same field sequence, from each one's prepared state."""
+
+    def __init__(self, configs: list[Config], n_Fc: int, n_EI: int, model: str = "plant"):
+        build = inverse_model if model == "inverse" else plant_model
+        models = [build(c, n_Fc, n_EI) for c in configs]
+        self.sets, self.n = len(models), models[0].nodes.count
+        cat = np.concatenate
+        Fc = cat([m.nodes.Fc for m in models])
+        E_I = cat([m.nodes.E_I for m in models])
+        self.weight = np.stack([m.nodes.weight for m in models])               # (S, n)
+        slope = cat([np.repeat(m.force[0][:, None], self.n, 1) for m in models], axis=1)     # (4, N)
+        offset = cat([np.repeat(m.force[1][:, None], self.n, 1) for m in models], axis=1)
+        gamma = np.repeat([m.material.gamma for m in models], self.n)
+        tau = np.repeat([m.material.tau for m in models], self.n)
+        self.ratio_slope = slope / Fc                          # F / Fc = ratio_slope E + ratio_offset
+        self.ratio_offset = (slope * E_I + offset) / Fc
+        self.exp_gain = np.broadcast_to(-0.25 * gamma * Fc, slope.shape).copy()   # -gamma Fc / 4
+        self.exp_offset = np.broadcast_to(-np.log(tau), slope.shape).copy()
+        states = [m.initial_state(c.initial.state) for m, c in zip(models, configs)]
+        self.x_plus0 = cat([s.x_plus for s in states])
+        self.x_minus0 = cat([s.x_minus for s in states])
+        self.coeffs = {out: {k: np.array([getattr(m, attr)[k] for m in models]) for k in models[0].strain_k}
+                       for out, attr in (("eps_mat", "strain_k"), ("P", "polarization_k"))}
+        self.actuator = Actuator(np.array([c.a for c in configs]), np.array([c.b for c in configs]))
+        cfg = configs[0]
+        self.poling = poling_field(cfg.poling, cfg.simulation.h)
+        self.h = cfg.simulation.h
+
+    def run(self, E: np.ndarray, steps: np.ndarray, outputs=("eps_mat", "P")) -> dict:
+        """Outputs after each sample, shape (S, samples): the poling run first, then one implicit Euler
+        step per sample with the field held at the sample's value."""
+        fields = np.concatenate([self.poling, E]).tolist()
+        hs = np.concatenate([np.full(self.poling.size, self.h), steps]).tolist()
+        record = self.poling.size
+        xp, xm = self.x_plus0.copy(), self.x_minus0.copy()
+        S, n = self.sets, self.n
+        A = np.empty((S, E.size))
+        B = np.empty((S, E.size))
+        r = np.empty_like(self.ratio_slope)
+        a11, a22, det, t1, t2 = (np.empty_like(xp) for _ in range(5))
+        hp_p90, hp_90p, hp_m90, hp_90m = r       # rows of RATE_PAIRS: (+,90), (90,+), (-,90), (90,-)
+        mul, add = np.multiply, np.add
+        for k, (Ek, hk) in enumerate(zip(fields, hs)):
+            mul(self.ratio_slope, Ek, out=r)
+            r += self.ratio_offset
+            np.clip(r, -1.0, 1.0, out=r)
+            np.subtract(1.0, r, out=r)
+            r *= r
+            r *= self.exp_gain
+            r += self.exp_offset
+            np.exp(r, out=r)
+            r *= hk                               # h p_ab
+            add(hp_p90, hp_90p, out=a11)
+            a11 += 1.0
+            add(hp_m90, hp_90m, out=a22)
+            a22 += 1.0
+            xp += hp_90p                          # right-hand sides x + h (p_90+, p_90-)
+            xm += hp_90m
+            mul(a11, a22, out=det)
+            mul(hp_90p, hp_90m, out=t1)
+            det -= t1
+            mul(a22, xp, out=t1)                  # x+ = (a22 rhs1 - h p_90+ rhs2) / det
+            mul(hp_90p, xm, out=t2)
+            t1 -= t2
+            mul(a11, xm, out=a11)                 # x- = (a11 rhs2 - h p_90- rhs1) / det
+            mul(hp_90m, xp, out=t2)
+            a11 -= t2
+            np.divide(t1, det, out=xp)
+            np.divide(a11, det, out=xm)
+            if k >= record:
+                A[:, k - record] = (self.weight * xp.reshape(S, n)).sum(axis=1)
+                B[:, k - record] = (self.weight * xm.reshape(S, n)).sum(axis=1)
+        return {out: output_from_sums({k: v[:, None] for k, v in self.coeffs[out].items()}, A, B, E[None, :])
+                for out in outputs}
+
+    def actuator_strain(self, eps_mat: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """The lumped actuator's strain (11), implicit Euler per sample, starting at its steady state."""
+        act = self.actuator
+        eps = np.empty_like(eps_mat)
+        e = -act.b / act.a * eps_mat[:, 0]
+        for k in range(eps_mat.shape[1]):
+            e = act.step(e, eps_mat[:, k], steps[k]) if steps[k] > 0 else e
+            eps[:, k] = e
+        return eps
+
+
+class Objective:
+    """Weighted residuals (model - data) / scale per channel, in the fitted coordinates z."""
+
+    def __init__(self, cfg: Config, data: LoopData, params: list[Param], n_Fc: int, n_EI: int,
+                 model: str = "plant", strain: str = "material"):
+        self.cfg, self.data, self.params = cfg, data, params
+        self.n_Fc, self.n_EI, self.model, self.strain = n_Fc, n_EI, model, strain
+        self.steps = np.diff(np.concatenate([[0.0], data.t]))
+        # each channel scaled by its spread: residuals are fractions of the measured swing
+        self.scale = {c: float(np.std(getattr(data, c))) or 1.0 for c in data.channels}
+        self.evaluations = 0      # parameter sets evaluated
+        self.passes = 0           # passes over the samples
+        self.seconds = 0.0
+        self._cache: tuple[bytes, np.ndarray] | None = None
+        self.on_jacobian = None   # called with (z, residuals) once per Jacobian (one per iteration)
+        # size of a linear key for its finite-difference step when its value is 0
+        self.typical = [1.0 if p.log else 1e-3 * min(abs(p.lower), abs(p.upper)) for p in params]
+
+    def configs(self, Z: np.ndarray) -> list[Config]:
+        return [apply(self.cfg, self.params, [p.from_z(z) for p, z in zip(self.params, zs)], self.model)
+                for zs in np.atleast_2d(Z)]
+
+    def predict(self, configs: list[Config], n_Fc: int | None = None, n_EI: int | None = None) -> dict:
+        """Model outputs of each config on the data's field, shape (S, samples) per channel."""
+        start = time.perf_counter()
+        batch = BatchModel(configs, n_Fc or self.n_Fc, n_EI or self.n_EI, self.model)
+        outs = batch.run(self.data.E, self.steps)
+        pred = {"P": outs["P"]}
+        pred["eps"] = batch.actuator_strain(outs["eps_mat"], self.steps) if self.strain == "actuator" \
+            else outs["eps_mat"]
+        self.evaluations += len(configs)
+        self.passes += 1
+        self.seconds += time.perf_counter() - start
+        return {c: pred[c] for c in self.data.channels}
+
+    def weighted(self, pred: dict) -> np.ndarray:
+        """(S, samples x channels) residuals."""
+        return np.concatenate([(pred[c] - getattr(self.data, c)[None, :]) / self.scale[c]
+                               for c in self.data.channels], axis=1)
+
+    def residuals(self, z: np.ndarray) -> np.ndarray:
+        key = np.asarray(z, dtype=float).tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        r = self.weighted(self.predict(self.configs(z)))[0]
+        self._cache = (key, r)
+        return r
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """Forward differences, every column in one batched pass."""
+        z = np.asarray(z, dtype=float)
+        r0 = self.residuals(z)
+        steps = np.array([FD_STEP * (1.0 if p.log else max(abs(zi), t)) for p, zi, t in zip(self.params, z, self.typical)])
+        lo = np.array([p.z_bounds[0] for p in self.params])
+        hi = np.array([p.z_bounds[1] for p in self.params])
+        steps = np.where(z + steps > hi, -steps, steps)     # step inward at an upper bound
+        Z = z[None, :] + np.diag(steps)
+        Z = np.clip(Z, lo, hi)
+        J = (self.weighted(self.predict(self.configs(Z))) - r0[None, :]).T / steps[None, :]
+        if self.on_jacobian is not None:
+            self.on_jacobian(z, r0)
+        return J

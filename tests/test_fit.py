@@ -1,0 +1,188 @@
+"""hemsmc fit: the batched model, recovery of known parameters, outputs, identifiability, bad data."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hemsmc.codegen import config
+from hemsmc.codegen.model import inverse_model, plant_model, prepared_state
+from hemsmc.host import cli
+from hemsmc.host.fit.data import load_loops
+from hemsmc.host.fit.driver import run_fit
+from hemsmc.host.fit.objective import BatchModel
+from hemsmc.host.fit.synthetic import excitation, synthetic_loops, write_csv
+from helpers import CASE1, CASE2, load
+from test_simulate import hemsmc
+
+SMALL = ["quadrature.n_Fc=8", "quadrature.n_EI=8", "simulation.h=5e-4"]
+TRUTH = {"densities.Fc_median": 1.35e5, "densities.sigma_c": 0.22, "densities.sigma_I": 2.9e5,
+         "material.eps_R": 1.1}
+TRUTH_SET = ["densities.Fc_median=1.35e5", "densities.sigma_c=0.22", "densities.sigma_I=2.9e5",
+             "material.eps_R=[5.1018e-4, 5.1018e-4, -2.2e-4]"]      # eps_R: the defaults x 1.1
+
+
+def quiet(line):
+    pass
+
+
+def test_batch_model_is_the_hem_model_for_each_set():
+    a = load(CASE1, *SMALL)
+    b = load(CASE1, *SMALL, "densities.sigma_I=3e5", "material.tau=0.02", "material.P_R=[0.2, -0.2, 0.01]")
+    t, E = excitation(200)
+    steps = np.diff(np.concatenate([[0.0], t]))
+    out = BatchModel([a, b], 8, 8).run(E, steps)
+    for s, cfg in enumerate((a, b)):
+        model = plant_model(cfg)
+        expect, _ = model.forward_outputs(E, steps, prepared_state(model, cfg))
+        for c in ("eps_mat", "P"):
+            np.testing.assert_allclose(out[c][s], expect[c], rtol=1e-11, atol=0)
+    c2 = load(CASE2, *SMALL)
+    inv = BatchModel([c2], 8, 8, "inverse").run(E, steps)
+    model = inverse_model(c2)
+    expect, _ = model.forward_outputs(E, steps, prepared_state(model, c2))
+    np.testing.assert_allclose(inv["eps_mat"][0], expect["eps_mat"], rtol=1e-11, atol=0)
+
+
+def test_fit_recovers_non_default_parameters_from_noisy_loops(tmp_path):
+    start = load(CASE1, *SMALL)
+    data = synthetic_loops(load(CASE1, *SMALL, *TRUTH_SET), 600, noise=0.01, seed=1)
+    rep = run_fit(start, data, ",".join(TRUTH), tmp_path, (8, 8), figures=False, report=quiet)
+    for k in rep["identifiability"]["keys"]:
+        truth = TRUTH[k["key"]]
+        err = abs(k["value"] / truth - 1)
+        if k["poorly_determined"]:
+            assert abs(k["value"] - truth) <= 2 * k["standard_error"], k
+        else:
+            assert err <= 0.02, k
+    # the default start is far off: the fit moved every key toward the truth
+    for key, truth in TRUTH.items():
+        s = rep["start"][key] if key != "material.eps_R" else 1.0
+        assert abs(rep["values"][key] - truth) < 0.5 * abs(s - truth), key
+    fitted = config.load(tmp_path / "fitted.toml")
+    assert fitted.densities.Fc_median == pytest.approx(rep["values"]["densities.Fc_median"], rel=1e-12)
+    assert fitted.material.eps_R[2] == pytest.approx(-2e-4 * rep["values"]["material.eps_R"], rel=1e-12)
+
+
+def test_a_key_the_data_cannot_see_is_flagged(tmp_path):
+    cfg = load(CASE1, *SMALL)
+    data = synthetic_loops(cfg, 200, noise=0.01, seed=2)
+    data.P = None                                   # strain only: chi_sigma enters P alone
+    rep = run_fit(cfg, data, "densities.Fc_median,material.chi_sigma", tmp_path, (8, 8), figures=False,
+                  report=quiet)
+    keys = {k["key"]: k for k in rep["identifiability"]["keys"]}
+    assert keys["material.chi_sigma"]["poorly_determined"]
+    assert not math.isfinite(keys["material.chi_sigma"]["relative_standard_error"])    # not determined
+    assert not keys["densities.Fc_median"]["poorly_determined"]
+    combos = rep["identifiability"]["poorly_determined_combinations"]
+    assert any("ln(material.chi_sigma)" in c["combination"] for c in combos)
+    # with the polarization the same key is determined
+    data.P = synthetic_loops(cfg, 200, noise=0.01, seed=2).P
+    rep = run_fit(cfg, data, "material.chi_sigma", tmp_path, (8, 8), figures=False, report=quiet)
+    assert not rep["identifiability"]["keys"][0]["poorly_determined"]
+
+
+def test_fit_command_writes_a_config_every_command_takes(tmp_path):
+    cfg = load(CASE1, *SMALL)
+    data = synthetic_loops(load(CASE1, *SMALL, "densities.Fc_median=1.3e5"), 150, noise=0.0, seed=0)
+    csv = tmp_path / "loops.csv"
+    write_csv(data, csv)
+    out = tmp_path / "fit"
+    sets = [a for s in SMALL for a in ("--set", s)]
+    r = hemsmc("fit", "--config", str(CASE1), *sets, "--data", str(csv), "--fit", "densities.Fc_median",
+               "--out", str(out), "--nodes", "8x8", "--starts", "2", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    assert "iteration 1" in r.stderr and "start 2/2" in r.stderr
+    rep = json.loads((out / "fit_report.json").read_text())
+    assert rep["values"]["densities.Fc_median"] == pytest.approx(1.3e5, rel=1e-3)
+    assert rep["residual_final_nodes"]["eps"]["rms"] < 1e-3 * np.std(data.eps)
+    assert {"correlation", "singular_values", "poorly_determined_combinations"} <= rep["identifiability"].keys()
+    assert rep["model_evaluations"] > 0 and rep["wall_s"] > 0 and len(rep["starts"]) == 2
+    fitted = config.load(out / "fitted.toml")
+    assert config.to_dict(fitted) == config.to_dict(cfg.replace(densities=fitted.densities))
+    assert cli.main(["simulate", "--config", str(out / "fitted.toml"), "--out", str(tmp_path / "sim"),
+                     "--no-figures", "--set", "simulation.steps=100", "--scheme", "sampled",
+                     "--set", "controller.law=discrete"]) == 0
+
+
+def test_inverse_model_fit_writes_the_inverse_errors(tmp_path):
+    c2 = load(CASE2, *SMALL)
+    plant = synthetic_loops(c2, 300, noise=0.0, seed=0)         # the case-2 plant (true densities)
+    rep = run_fit(c2, plant, "densities.Fc_median,densities.sigma_c,densities.sigma_I", tmp_path, (8, 8),
+                  model="inverse", figures=True, report=quiet)
+    for f in ("fit_loops.png", "fit_residuals.png", "fit_correlation.png"):
+        assert (tmp_path / f).stat().st_size > 0
+    fitted = config.load(tmp_path / "fitted.toml")
+    assert fitted.densities == c2.densities                     # the plant is kept
+    for key in ("Fc_median_error", "sigma_c_error", "sigma_I_error"):
+        assert getattr(c2.inverse, key) == 0.05
+        assert abs(getattr(fitted.inverse, key)) < 2e-3, key   # the inverse model now matches the plant
+    assert rep["start"]["densities.Fc_median"] == pytest.approx(1.26e5)
+
+
+def test_units_and_column_names_convert_to_si(tmp_path):
+    f = tmp_path / "lab.csv"
+    f.write_text("# Sawyer-Tower run 7\ntime_ms,U_V,S_ppm,P_uCcm2\n0,0,0,1\n1,100,250,20\n2,200,300,25\n")
+    d = load_loops(f, {"t": "time_ms", "E": "U_V", "eps": "S_ppm", "P": "P_uCcm2"},
+                   {"t": "ms", "E": "V", "eps": "ppm", "P": "uC/cm2"}, thickness=1e-4)
+    np.testing.assert_allclose(d.t, [0, 1e-3, 2e-3])
+    np.testing.assert_allclose(d.E, [0, 1e6, 2e6])
+    np.testing.assert_allclose(d.eps, [0, 2.5e-4, 3e-4])
+    np.testing.assert_allclose(d.P, [0.01, 0.2, 0.25])
+    d = load_loops(f, {"t": "time_ms", "E": "U_V", "eps": "S_ppm"}, {"t": "1e-3", "E": "1e4", "eps": "1e-6"})
+    np.testing.assert_allclose(d.E, [0, 1e6, 2e6])
+    assert d.P is None and d.channels == ("eps",)
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+GOOD = "t,E,eps\n" + "".join(f"{k * 1e-3!r},{k * 1e4!r},{1e-4 + k * 1e-6!r}\n" for k in range(1, 40))
+BAD_DATA = [
+    # (name, csv text, extra arguments, what the one line must say)
+    ("nan row", GOOD.replace("0.005,50000.0,", "0.005,nan,"), [], "must be finite"),
+    ("empty cell", GOOD.replace("0.005,50000.0,", "0.005,,"), [], "must be finite"),
+    ("time not monotone", GOOD.replace("0.006,", "0.004,"), [], "time must increase strictly"),
+    ("missing column", GOOD.replace("t,E,eps", "t,E,strain"), [], "no column 'eps' or 'P'"),
+    ("missing named column", GOOD, ["--column", "P=pol"], "no column 'pol' for P"),
+    ("absurd field", GOOD, ["--unit", "E=kV/mm"], "exceeds 100 MV/m"),
+    ("too few points", GOOD, ["--fit", "densities.Fc_median,densities.sigma_c,densities.sigma_I,material.tau"],
+     "at least 10 per fitted key"),
+    ("not a number", GOOD.replace("0.005,50000.0,", "0.005,abc,"), [], "is not a number"),
+    ("volts without thickness", GOOD, ["--unit", "E=V"], "needs --thickness"),
+    ("unknown key", GOOD, ["--fit", "densities.Fc_mean"], "unknown key"),
+    ("key outside the model", GOOD, ["--fit", "controller.lam"], "does not enter the material model"),
+]
+
+
+@pytest.mark.parametrize("name,text,extra,message", BAD_DATA, ids=[b[0] for b in BAD_DATA])
+def test_bad_data_is_one_line_and_exit_2(tmp_path, capsys, name, text, extra, message):
+    csv = _write(tmp_path / "loops.csv", text)
+    args = ["fit", "--config", str(CASE1), "--data", str(csv), "--out", str(tmp_path / "out")]
+    if "--fit" not in extra:
+        args += ["--fit", "densities.Fc_median"]
+    code = cli.main(args + extra)       # in process: an uncaught exception would fail the test here
+    err = capsys.readouterr().err
+    assert code == 2, (name, err)
+    assert err.strip().count("\n") == 0 and err.startswith("hemsmc: "), err
+    assert message in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_data_through_the_command_line(tmp_path):
+    csv = _write(tmp_path / "loops.csv", BAD_DATA[0][1])
+    r = hemsmc("fit", "--config", str(CASE1), "--data", str(csv), "--out", str(tmp_path / "out"),
+               "--fit", "densities.Fc_median")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    assert "loops.csv:6" in r.stderr and "must be finite" in r.stderr
+
+
+def test_config_round_trips_through_toml(tmp_path):
+    cfg = load(CASE2, "material.tau=0.0123456789", "poling.enabled=false")
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml(cfg, "a header\nof two lines"))
+    back = config.load(path)
+    assert back.hash() == cfg.hash()
+    assert math.isclose(back.material.tau, 0.0123456789, rel_tol=0)
