@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from hemsmc.codegen.config import Config, to_toml
 
@@ -70,7 +71,7 @@ def _finite(x):
 def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int, int],
             model: str = "plant", strain: str = "material", bounds: dict | None = None, starts: int = 1,
             seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None) -> dict:
-    report = report or (lambda line: print(line, file=sys.stderr, flush=True))
+    report = report or (lambda line: tqdm.write(line, file=sys.stderr))
     wall0 = time.perf_counter()
     params = parse_keys(keys, cfg, model, bounds)
     check_enough(data, len(params), data.source.get("file", "data"))
@@ -90,7 +91,7 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
 
     values = [p.from_z(z) for p, z in zip(params, res.x)]
     fitted = objective.configs(res.x)[0]
-    ident = identifiability(params, res.x, res.jac, res.fun)
+    ident = identifiability(params, res.x, res.jac, res.fun, {c: data.count for c in data.channels})
     t1 = time.perf_counter()
     pred_fit = {c: v[0] for c, v in objective.predict([fitted]).items()}
     q = cfg.quadrature

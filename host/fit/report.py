@@ -1,11 +1,13 @@
 """What the data determines: standard errors from the Jacobian, correlations, singular values.
 
-With J the Jacobian of the weighted residuals in the fitted coordinates z (ln value for log-scale
-keys) and s^2 = sum r^2 / (m - p) the residual variance, cov(z) = s^2 (J^T J)^+ (pseudo-inverse by
-SVD). For a log-scale key the standard error of z is the relative standard error of the value.
-A key is poorly determined when its relative standard error exceeds POOR_REL_SE; a combination of
-keys (a right singular vector v of J) is poorly determined when s / singular value exceeds
-POOR_REL_SE: the data moves sum_j v_j z_j by that much without a significant change of the residual.
+With J the Jacobian of the residuals in the fitted coordinates z (ln value for log-scale keys) and
+s_c^2 the residual variance of each channel (eps, P) at the solution, the covariance of the estimate is
+the sandwich (J^T J)^+ J^T diag(s_c^2) J (J^T J)^+ (pseudo-inverse by SVD); with one channel it is
+s^2 (J^T J)^+. For a log-scale key the standard error of z is the relative standard error of the value.
+The singular values are those of the noise-whitened Jacobian (rows divided by s_c): along its right
+singular vector v_i the data fix sum_j v_ij z_j to a standard error of 1 / singular value.
+A key is poorly determined when its relative standard error exceeds POOR_REL_SE, a combination when
+its standard error does.
 """
 from __future__ import annotations
 
@@ -21,17 +23,26 @@ def _coordinate(p: Param) -> str:
     return f"ln({p.key})" if p.log else p.key
 
 
-def identifiability(params: list[Param], z: np.ndarray, J: np.ndarray, r: np.ndarray) -> dict:
+def identifiability(params: list[Param], z: np.ndarray, J: np.ndarray, r: np.ndarray,
+                    channels: dict[str, int] | None = None) -> dict:
+    """channels: name -> number of residual rows, in the order of r (default: one channel)."""
     m, n = J.shape
     dof = max(m - n, 1)
-    s2 = float(r @ r) / dof
-    U, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    keep = sv > RANK_TOL * (sv[0] if sv.size and sv[0] > 0 else 1.0)
-    inv = np.where(keep, 1.0 / np.where(keep, sv, 1.0) ** 2, 0.0)
-    cov = s2 * (Vt.T * inv) @ Vt
+    channels = channels or {"all": m}
+    sizes = list(channels.values())
+    var_rows = np.concatenate([np.full(k, float(rc @ rc) / max(k - n * k / m, 1.0))
+                               for k, rc in zip(sizes, np.split(r, np.cumsum(sizes)[:-1]))])
+    U, sv_raw, Vt_raw = np.linalg.svd(J, full_matrices=False)
+    keep_raw = sv_raw > RANK_TOL * (sv_raw[0] if sv_raw.size and sv_raw[0] > 0 else 1.0)
+    inv = np.where(keep_raw, 1.0 / np.where(keep_raw, sv_raw, 1.0) ** 2, 0.0)
+    P = (Vt_raw.T * inv) @ Vt_raw                                  # (J^T J)^+
+    cov = P @ (J.T * var_rows) @ J @ P
     se_z = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    Jw = J / np.sqrt(np.maximum(var_rows, 1e-300))[:, None]
+    _, sv, Vt = np.linalg.svd(Jw, full_matrices=False)
+    keep = sv > RANK_TOL * (sv[0] if sv.size and sv[0] > 0 else 1.0)
     # a direction with zero singular value leaves its keys undetermined: infinite standard error
-    null = Vt[~keep]
+    null = Vt_raw[~keep_raw]
     if null.size:
         touched = np.any(np.abs(null) > 1e-8, axis=0)
         se_z = np.where(touched, np.inf, se_z)
@@ -52,15 +63,15 @@ def identifiability(params: list[Param], z: np.ndarray, J: np.ndarray, r: np.nda
                          at_bound=bool(np.isclose(zi, p.z_bounds[0]) or np.isclose(zi, p.z_bounds[1])),
                          poorly_determined=bool(not rel <= POOR_REL_SE)))
     combos = []
-    s = np.sqrt(s2)
     for i, v in enumerate(Vt):
-        spread = s / sv[i] if sv[i] > 0 and keep[i] else np.inf
+        spread = 1.0 / sv[i] if sv[i] > 0 and keep[i] else np.inf
         if spread > POOR_REL_SE:
             v = v * np.sign(v[np.argmax(np.abs(v))])
             terms = sorted(((c, p) for c, p in zip(v, params) if abs(c) >= 0.1), key=lambda t: -abs(t[0]))
             combos.append(dict(combination=" ".join(f"{c:+.2f} {_coordinate(p)}" for c, p in terms),
                                vector=v.tolist(), singular_value=float(sv[i]), standard_error=float(spread)))
-    return dict(residual_sigma=s, degrees_of_freedom=dof, keys=keys, correlation=corr.tolist(),
+    sigma = {c: float(np.sqrt(v[0])) for c, v in zip(channels, np.split(var_rows, np.cumsum(sizes)[:-1]))}
+    return dict(residual_sigma=sigma, degrees_of_freedom=dof, keys=keys, correlation=corr.tolist(),
                 singular_values=sv.tolist(), condition_number=float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf,
                 poorly_determined_combinations=combos, poor_rel_se=POOR_REL_SE)
 
