@@ -9,6 +9,7 @@ the final residual at 32 x 32. Prints where the time goes and how far each key l
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -41,7 +42,8 @@ def main() -> None:
                       report=lambda line: None)
         wall = time.perf_counter() - t0
     ts = rep["time_s"]
-    print(f"data: {data.count} samples made in {t_data:.2f} s (32 x 32 nodes)")
+    print(f"data: {data.count} samples made in {t_data:.2f} s (32 x 32 nodes); load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"fit of 4 keys, nodes {args.nodes}, {args.starts} start(s): {wall:.1f} s wall "
           f"(fit {ts['fit']:.1f} s, of which model passes {ts['fit_model']:.1f} s; final/start evaluation at 32 x 32 "
           f"{ts['final_and_start_evaluation']:.1f} s; figures {ts.get('figures', 0):.1f} s)")

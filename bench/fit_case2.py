@@ -56,12 +56,12 @@ def main() -> None:
         print(f"  {k['key']}: {k['value']:.6g} +- {100 * k['relative_standard_error']:.2g} % "
               f"(plant {getattr(fitted.densities, k['key'].split('.')[1]):.6g})")
     print(f"\n| config ({args.engine}) | inverse errors (Fc_median, sigma_c, sigma_I) | e_max calibrated (runs) | "
-          f"max rel err settled | rms rel err | max abs(e) settled |")
-    print("|---|---|---|---|---|---|")
+          f"b max abs(e), last run | max rel err settled | rms rel err | max abs(e) settled |")
+    print("|---|---|---|---|---|---|---|")
     for name, inv, cal, m, code in rows:
         errs = ", ".join(f"{100 * v:+.2f} %" for v in (inv.Fc_median_error, inv.sigma_c_error, inv.sigma_I_error))
         print(f"| {name} | {errs} | {cal['e_max']:.5g} ({len(cal['iterations'])}{'' if code == 0 else ', NOT converged'}) "
-              f"| {100 * m['max_rel_err_settled']:.2f} % | {100 * m['rms_rel_err']:.2f} % "
+              f"| {cal['iterations'][-1]['measured_b_max_e']:.4g} | {100 * m['max_rel_err_settled']:.2f} % | {100 * m['rms_rel_err']:.2f} % "
               f"| {m['max_abs_inv_err_settled']:.3g} |")
 
 

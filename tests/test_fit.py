@@ -186,3 +186,20 @@ def test_config_round_trips_through_toml(tmp_path):
     back = config.load(path)
     assert back.hash() == cfg.hash()
     assert math.isclose(back.material.tau, 0.0123456789, rel_tol=0)
+
+
+def test_actuator_strain_follows_eps_mat_through_the_stiff_pole():
+    cfg = load(CASE1, *SMALL)
+    batch = BatchModel([cfg], 8, 8)
+    t = np.arange(1, 101) * 1e-3
+    eps_mat = (3e-4 + 1e-4 * np.sin(2 * np.pi * 2 * t))[None, :]
+    gain = -cfg.b / cfg.a                                   # static gain of (11), 0.988
+    slow = batch.actuator_strain(eps_mat, np.full(100, 1e-3))
+    np.testing.assert_allclose(slow, gain * eps_mat, rtol=2e-3)   # 1 ms >> 1/|a| = 8.8 us: quasi-static
+    step = np.concatenate([np.full(50, 2e-4), np.full(50, 4e-4)])[None, :]
+    fast = batch.actuator_strain(step, np.full(100, 1e-6))
+    assert fast[0, 49] == pytest.approx(gain * 2e-4, rel=1e-12)
+    # after the step, the first-order lag of time constant 1/|a|: 1 us is about 11 % of the way
+    frac = (fast[0, 50] - gain * 2e-4) / (gain * 2e-4)
+    assert 0.05 < frac < 0.2
+    assert fast[0, -1] == pytest.approx(gain * 4e-4, rel=1e-2)

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.model import PhaseFractions, plant_model
+from hemsmc.host import cli
 from helpers import CASE1, load
 from test_simulate import hemsmc
 
@@ -57,7 +58,7 @@ def test_forward_outputs_accept_one_step_per_sample():
     np.testing.assert_array_equal(c["P"][:10], a["P"][:10])
 
 
-def test_forward_writes_the_columns_asked_for(tmp_path):
+def test_forward_writes_the_columns_asked_for(tmp_path, capsys):
     fields = 1e6 * (1 - np.cos(2 * np.pi * 10 * 1e-4 * np.arange(200)))
     f = tmp_path / "field.csv"
     f.write_text("E\n" + "\n".join(repr(float(v)) for v in fields) + "\n")
@@ -77,7 +78,8 @@ def test_forward_writes_the_columns_asked_for(tmp_path):
     expect, _ = model.forward_outputs(fields, 1e-4, prepared_state(model, cfg))
     np.testing.assert_array_equal(data[:, 2], expect["eps_mat"])
     np.testing.assert_array_equal(data[:, 3], expect["P"])
-    r = hemsmc("forward", "--config", str(CASE1), "--field", str(f), "--dt", "1e-4", "--out",
-               str(tmp_path / "bad.csv"), "--output", "eps_mat,Q", *small)
-    assert r.returncode == 2 and "--output" in r.stderr and "'Q'" in r.stderr
+    code = cli.main(["forward", "--config", str(CASE1), "--field", str(f), "--dt", "1e-4", "--out",
+                     str(tmp_path / "bad.csv"), "--output", "eps_mat,Q", *small])
+    err = capsys.readouterr().err
+    assert code == 2 and "--output" in err and "'Q'" in err and err.count("\n") == 1
     assert not (tmp_path / "bad.csv").exists()

@@ -2,6 +2,9 @@
 
 Start 1 is the config's values; the others are drawn (seeded) around it: a factor in [1/1.5, 1.5] for
 log-scale keys, +-30 % of the magnitude for linear ones, inside the bounds. The best cost wins.
+Stopping: a relative change of the cost or of the step below 1e-6 (the cost is about half the number of
+residuals at the noise level, so a statistically meaningful change is about 1e-4 of it; a flat,
+poorly determined direction would otherwise keep the optimiser wandering).
 """
 from __future__ import annotations
 
@@ -47,7 +50,7 @@ def fit(objective: Objective, z0: np.ndarray, starts: int = 1, seed: int = 0, ma
 
         objective.on_jacobian = progress
         res = least_squares(objective.residuals, zs, jac=objective.jacobian, bounds=(lo, hi), method="trf",
-                            x_scale="jac", max_nfev=max_nfev, xtol=1e-8, ftol=1e-8, gtol=1e-8)
+                            x_scale="jac", max_nfev=max_nfev, xtol=1e-6, ftol=1e-6, gtol=1e-8)
         objective.on_jacobian = None
         run = dict(start=[p.from_z(z) for p, z in zip(objective.params, zs)],
                    values=[p.from_z(z) for p, z in zip(objective.params, res.x)],
