@@ -4,7 +4,7 @@ The data come from the paper's case-1 config at non-default densities and remane
 config's own 32 x 32 nodes; the fit starts from the defaults on --nodes (default 16 x 16) and reports
 the final residual at 32 x 32. Prints where the time goes and how far each key lands from the truth.
 
-    python3 bench/bench_fit.py [--samples 3000] [--nodes 16x16] [--starts 1]
+    python3 bench/bench_fit.py [--samples 3000] [--nodes 16x16] [--starts 1] [--seed 1]
 """
 from __future__ import annotations
 
@@ -31,10 +31,11 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--nodes", default="16x16")
     ap.add_argument("--starts", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1, help="seed of the noise")
     args = ap.parse_args()
     start_cfg = config.load(CASE1)
     t0 = time.perf_counter()
-    data = synthetic_loops(config.load(CASE1, TRUTH), args.samples, noise=0.01, seed=1)
+    data = synthetic_loops(config.load(CASE1, TRUTH), args.samples, noise=0.01, seed=args.seed)
     t_data = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()

@@ -46,7 +46,7 @@ def test_batch_model_is_the_hem_model_for_each_set():
 
 def test_fit_recovers_non_default_parameters_from_noisy_loops(tmp_path):
     start = load(CASE1, *SMALL)
-    data = synthetic_loops(load(CASE1, *SMALL, *TRUTH_SET), 600, noise=0.01, seed=1)
+    data = synthetic_loops(load(CASE1, *SMALL, *TRUTH_SET), 1500, noise=0.01, seed=1)
     rep = run_fit(start, data, ",".join(TRUTH), tmp_path, (8, 8), figures=False, report=quiet)
     for k in rep["identifiability"]["keys"]:
         truth = TRUTH[k["key"]]

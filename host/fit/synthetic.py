@@ -1,7 +1,7 @@
 """Loops made by the model itself, for checking a fit against a known truth.
 
-The excitation: a bipolar major loop at `rates[0]`, three minor loops (two unipolar of different
-amplitude and one negative) at the same rate, and the major loop again at `rates[1]`; each cycle has
+The excitation: a bipolar major loop at `rates[0]`, three minor loops (0 .. 0.3 and 0 .. 0.6 of the
+major amplitude, and 0 .. -0.2) at the same rate, and the major loop again at `rates[1]`; each cycle has
 the same number of samples, so the sampling is not uniform over the record. Noise: Gaussian, its
 standard deviation `noise` times each channel's peak-to-peak swing.
 """
@@ -20,9 +20,9 @@ def excitation(samples: int = 3000, major: float = 2e6, rates=(10.0, 1.0)) -> tu
     per = samples // 5
     phase = np.arange(1, per + 1) / per
     cycles = [(major * np.sin(2 * np.pi * phase), rates[0]),
-              (0.3 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),
-              (0.6 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),
-              (-0.2 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),
+              (0.15 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),     # 0 .. 0.3 major
+              (0.3 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),      # 0 .. 0.6 major
+              (-0.1 * major * (1 - np.cos(2 * np.pi * phase)), rates[0]),     # 0 .. -0.2 major
               (major * np.sin(2 * np.pi * phase), rates[1])]
     E = np.concatenate([c for c, _ in cycles])
     dt = np.concatenate([np.full(per, 1.0 / (rate * per)) for _, rate in cycles])
