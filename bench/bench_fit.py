@@ -4,7 +4,7 @@ The data come from the paper's case-1 config at non-default densities and remane
 config's own 32 x 32 nodes; the fit starts from the defaults on --nodes (default 16 x 16) and reports
 the final residual at 32 x 32. Prints where the time goes and how far each key lands from the truth.
 
-    python3 bench/bench_fit.py [--samples 3000] [--nodes 16x16] [--starts 1] [--seed 1]
+    python3 bench/bench_fit.py [--samples 3000] [--nodes 16x16] [--starts 1] [--seed 1] [--polish 3]
 """
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def main() -> None:
     ap.add_argument("--nodes", default="16x16")
     ap.add_argument("--starts", type=int, default=1)
     ap.add_argument("--seed", type=int, default=1, help="seed of the noise")
+    ap.add_argument("--polish", type=int, default=3, help="evaluations on the config's 32 x 32 nodes afterwards")
     args = ap.parse_args()
     start_cfg = config.load(CASE1)
     t0 = time.perf_counter()
@@ -40,7 +41,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
         rep = run_fit(start_cfg, data, KEYS, Path(out), parse_nodes(args.nodes, start_cfg), starts=args.starts,
-                      report=lambda line: None)
+                      report=lambda line: None, polish_nfev=args.polish)
         wall = time.perf_counter() - t0
     ts = rep["time_s"]
     print(f"data: {data.count} samples made in {t_data:.2f} s (32 x 32 nodes); load average "
@@ -48,6 +49,8 @@ def main() -> None:
     print(f"fit of 4 keys, nodes {args.nodes}, {args.starts} start(s): {wall:.1f} s wall "
           f"(fit {ts['fit']:.1f} s, of which model passes {ts['fit_model']:.1f} s; final/start evaluation at 32 x 32 "
           f"{ts['final_and_start_evaluation']:.1f} s; figures {ts.get('figures', 0):.1f} s)")
+    if rep["polish"]:
+        print(f"polish at 32 x 32: {rep['polish']['nfev']} evaluations, model {rep['polish']['model_s']:.1f} s")
     print(f"{rep['model_evaluations']} parameter sets evaluated in {rep['passes_over_data']} passes over the data; "
           f"starts: " + ", ".join(f"{r['nfev']} evaluations / {r['njev']} Jacobians" for r in rep["starts"]))
     for k in rep["identifiability"]["keys"]:

@@ -191,7 +191,8 @@ def cmd_fit(args) -> int:
         data = load_loops(Path(args.data), parse_pairs("--column", args.column), parse_pairs("--unit", args.unit),
                           args.thickness, args.length)
         run_fit(cfg, data, args.fit, Path(args.out), parse_nodes(args.nodes, cfg), args.model, args.strain,
-                parse_bounds(args.bounds), args.starts, args.seed, args.max_nfev, not args.no_figures)
+                parse_bounds(args.bounds), args.starts, args.seed, args.max_nfev, not args.no_figures,
+                polish_nfev=args.polish)
     except FitInputError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {Path(args.out) / 'fitted.toml'}, {Path(args.out) / 'fit_report.json'} and figures")
@@ -339,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=float, help="length (m), for a strain given as a displacement")
     p.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI", help="bounds of a key")
     p.add_argument("--max-nfev", type=int, default=100, help="model evaluations per start at most")
+    p.add_argument("--polish", type=int, default=3, metavar="N", help="then at most N evaluations on the "
+                   "config's own nodes, from the best start (removes the coarse quadrature's bias; default 3, 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_fit)
 

@@ -90,11 +90,15 @@ def test_fit_command_writes_a_config_every_command_takes(tmp_path):
     out = tmp_path / "fit"
     sets = [a for s in SMALL for a in ("--set", s)]
     r = hemsmc("fit", "--config", str(CASE1), *sets, "--data", str(csv), "--fit", "densities.Fc_median",
-               "--out", str(out), "--nodes", "8x8", "--starts", "2", "--no-figures")
+               "--out", str(out), "--nodes", "4x4", "--starts", "2", "--polish", "4", "--no-figures")
     assert r.returncode == 0, r.stderr
-    assert "iteration 1" in r.stderr and "start 2/2" in r.stderr
+    assert "iteration 1" in r.stderr and "start 2/2" in r.stderr and "polish at 8 x 8" in r.stderr
     rep = json.loads((out / "fit_report.json").read_text())
-    assert rep["values"]["densities.Fc_median"] == pytest.approx(1.3e5, rel=1e-3)
+    # noise-free data from the 8 x 8 model: the 4 x 4 fit is biased, the polish on 8 x 8 removes it
+    assert rep["polish"]["nodes"] == [8, 8] and rep["nodes_fit"] == [4, 4]
+    assert rep["values"]["densities.Fc_median"] == pytest.approx(1.3e5, rel=1e-4)
+    coarse = min(rep["starts"], key=lambda s: s["cost"])["values"][0]
+    assert abs(coarse / 1.3e5 - 1) > 10 * abs(rep["values"]["densities.Fc_median"] / 1.3e5 - 1)
     assert rep["residual_final_nodes"]["eps"]["rms"] < 1e-3 * np.std(data.eps)
     assert {"correlation", "singular_values", "poorly_determined_combinations"} <= rep["identifiability"].keys()
     assert rep["model_evaluations"] > 0 and rep["wall_s"] > 0 and len(rep["starts"]) == 2

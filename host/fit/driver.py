@@ -22,7 +22,7 @@ from .data import LoopData, check_enough
 from .objective import Objective
 from .params import describe, parse_keys, start_values
 from .report import identifiability, residual_stats, summary_lines
-from .solve import fit
+from .solve import fit, polish
 
 
 def parse_nodes(text: str | None, cfg: Config) -> tuple[int, int]:
@@ -70,7 +70,7 @@ def _finite(x):
 
 def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int, int],
             model: str = "plant", strain: str = "material", bounds: dict | None = None, starts: int = 1,
-            seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None) -> dict:
+            seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None, polish_nfev: int = 3) -> dict:
     report = report or (lambda line: tqdm.write(line, file=sys.stderr))
     wall0 = time.perf_counter()
     params = parse_keys(keys, cfg, model, bounds)
@@ -79,6 +79,8 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
         raise FitInputError(f"--starts {starts}: must be in 1..100")
     if not max_nfev >= 1:
         raise FitInputError(f"--max-nfev {max_nfev}: must be >= 1")
+    if not polish_nfev >= 0:
+        raise FitInputError(f"--polish {polish_nfev}: must be >= 0")
     objective = Objective(cfg, data, params, nodes[0], nodes[1], model, strain)
     z0 = np.array([p.to_z(v) for p, v in zip(params, start_values(cfg, params, model))])
     r_start = objective.residuals(z0)
@@ -86,6 +88,14 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
         raise FitInputError("the model is not finite at the start values; check the config")
     out_fit = fit(objective, z0, starts, seed, max_nfev, report)
     res = out_fit["result"]
+    q = cfg.quadrature
+    polished = None
+    if polish_nfev and (nodes[0], nodes[1]) != (q.n_Fc, q.n_EI):
+        fine = Objective(cfg, data, params, q.n_Fc, q.n_EI, model, strain)
+        res = polish(fine, res.x, polish_nfev, report)
+        polished = dict(nodes=[q.n_Fc, q.n_EI], nfev=int(res.nfev), evaluations=fine.evaluations,
+                        model_s=fine.seconds, values=[p.from_z(z) for p, z in zip(params, res.x)])
+        objective.evaluations += fine.evaluations
     t_fit = time.perf_counter() - wall0
     fit_seconds_model = objective.seconds
 
@@ -94,7 +104,6 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
     ident = identifiability(params, res.x, res.jac, res.fun, {c: data.count for c in data.channels})
     t1 = time.perf_counter()
     pred_fit = {c: v[0] for c, v in objective.predict([fitted]).items()}
-    q = cfg.quadrature
     both = objective.predict([fitted, cfg], q.n_Fc, q.n_EI)
     pred_final = {c: v[0] for c, v in both.items()}
     pred_start = {c: v[1] for c, v in both.items()}
@@ -112,9 +121,10 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
         residual_fit_nodes=residual_stats(pred_fit, data),
         residual_final_nodes=residual_stats(pred_final, data),
         residual_start_final_nodes=residual_stats(pred_start, data),
-        starts=out_fit["runs"], best_cost=float(res.cost),
+        starts=out_fit["runs"], polish=polished, best_cost=float(res.cost),
         model_evaluations=objective.evaluations, passes_over_data=objective.passes,
-        time_s=dict(fit=t_fit, fit_model=fit_seconds_model, final_and_start_evaluation=t_final),
+        time_s=dict(fit=t_fit, fit_model=fit_seconds_model, polish_model=polished["model_s"] if polished else 0.0,
+                    final_and_start_evaluation=t_final),
     )
     header = (f"Fitted by hemsmc fit: {', '.join(p.key for p in params)} ({model} model) to "
               f"{data.source.get('file', 'data')} ({data.count} samples).\n"

@@ -32,6 +32,24 @@ def draw_starts(objective: Objective, z0: np.ndarray, count: int, seed: int = 0)
     return starts
 
 
+def polish(objective: Objective, z0: np.ndarray, max_nfev: int, report: Callable[[str], None] = print):
+    """A few least-squares iterations from z0 (on the config's own quadrature): removes the bias of the
+    coarse quadrature of the fit."""
+    lo = np.array([p.z_bounds[0] for p in objective.params])
+    hi = np.array([p.z_bounds[1] for p in objective.params])
+    t0 = time.perf_counter()
+
+    def progress(z, r):
+        report(f"polish at {objective.n_Fc} x {objective.n_EI} nodes: cost {0.5 * float(r @ r):.6g}; "
+               f"{time.perf_counter() - t0:.1f} s")
+
+    objective.on_jacobian = progress
+    res = least_squares(objective.residuals, np.clip(z0, lo, hi), jac=objective.jacobian, bounds=(lo, hi),
+                        method="trf", x_scale="jac", max_nfev=max_nfev, xtol=1e-6, ftol=1e-6, gtol=1e-8)
+    objective.on_jacobian = None
+    return res
+
+
 def fit(objective: Objective, z0: np.ndarray, starts: int = 1, seed: int = 0, max_nfev: int = 100,
         report: Callable[[str], None] = print) -> dict:
     """Run least_squares from each start; returns the best result and one summary per start."""
