@@ -137,18 +137,28 @@ def cmd_hil(args) -> int:
     return 0
 
 
+FORWARD_COLUMNS = ("t", "E", "eps_mat", "P")
+
+
 def cmd_forward(args) -> int:
     from hemsmc.codegen.model import plant_model, prepared_state
     cfg = _load(args)
     if not 0 < args.dt <= FORWARD_MAX_DT:
         raise UsageError(f"--dt {args.dt!r}: must be > 0 and <= {FORWARD_MAX_DT:g} (s)")
+    columns = [c.strip() for c in args.output.split(",")]
+    for c in columns:
+        if c not in FORWARD_COLUMNS:
+            raise UsageError(f"--output {args.output!r}: column {c!r} unknown; allowed: {', '.join(FORWARD_COLUMNS)}")
     check_out_file(Path(args.out))
     fields = read_field_csv(Path(args.field), (cfg.dac.field_min, cfg.dac.field_max))
     model = plant_model(cfg)
-    eps_mat, _ = model.forward(fields, args.dt, prepared_state(model, cfg))
-    if not np.all(np.isfinite(eps_mat)):
-        raise UsageError(f"--dt {args.dt!r}: the forward model gave a non-finite strain; nothing written")
-    write_text_atomic(Path(args.out), "eps_mat\n" + "".join(f"{float(v)!r}\n" for v in eps_mat))
+    outputs = tuple(c for c in columns if c in ("eps_mat", "P"))
+    values, _ = model.forward_outputs(fields, args.dt, prepared_state(model, cfg), outputs)
+    if not all(np.all(np.isfinite(values[c])) for c in outputs):
+        raise UsageError(f"--dt {args.dt!r}: the forward model gave a non-finite result; nothing written")
+    values.update(t=args.dt * np.arange(1, len(fields) + 1), E=fields)
+    write_text_atomic(Path(args.out), ",".join(columns) + "\n" + "".join(
+        ",".join(repr(v) for v in row) + "\n" for row in zip(*(values[c].tolist() for c in columns))))
     return 0
 
 
@@ -180,6 +190,16 @@ def read_field_csv(path: Path, field_range: tuple[float, float] | None = None) -
     if not values:
         raise UsageError(f"--field {path}: holds no field values (one number per line, V/m)")
     return np.array(values)
+
+
+def cmd_fit(args) -> int:
+    from .fit import FitInputError
+    from .fit.command import run
+    try:
+        run(args, _load(args))
+    except FitInputError as exc:
+        raise UsageError(str(exc)) from None
+    return 0
 
 
 def cmd_plot(args) -> int:
@@ -307,8 +327,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config(p)
     p.add_argument("--field", required=True, help="CSV, one field (V/m) per line; header lines allowed")
     p.add_argument("--dt", required=True, type=float, help="time step (s)")
-    p.add_argument("--out", required=True, help="output CSV: header 'eps_mat', one value per step")
+    p.add_argument("--out", required=True, help="output CSV: a header of the columns, one row per step")
+    p.add_argument("--output", default="eps_mat", metavar="COL[,COL...]",
+                   help="columns to write, of t (end of the step, s), E (V/m), eps_mat, P (C/m^2); "
+                        "default eps_mat")
     p.set_defaults(func=cmd_forward)
+
+    p = sub.add_parser("fit", help="fit config keys of the HEM to measured loops (t, E, eps and/or P)")
+    _add_config(p)
+    from .fit.command import add_arguments as add_fit_arguments
+    add_fit_arguments(p)
+    p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("plot", help="redraw the figures of a run directory from its log.csv")
     p.add_argument("dir", help="a run directory: its log.csv (and metrics.json, for titles and bounds)")
