@@ -183,6 +183,24 @@ class Link:
 
 
 @dataclass(frozen=True)
+class Sensor:
+    """Strain sensor of a real-time run: strain = offset + gain * counts, counts 0 .. 2^adc_bits - 1."""
+    adc_bits: int = _num(8, 24, integer=True)
+    gain: float = _num(0.0, 1e-3, lo_open=True, unit="strain/count")
+    offset: float = _num(-1e-1, 1e-1, unit="strain")
+
+
+@dataclass(frozen=True)
+class Realtime:
+    """Real-time mode: the firmware's own control timer, the reference stream, telemetry."""
+    reference: str = _choice("stream", "target")    # default source of the reference
+    buffer: int = _num(2, 4096, integer=True, unit="samples")
+    underrun: str = _choice("safe", "hold")         # DAC on a period with no reference sample
+    link_loss: str = _choice("finish", "safe")      # no host frame for link.safe_timeout while running
+    decimation: int = _num(1, 10_000, integer=True, unit="periods")
+
+
+@dataclass(frozen=True)
 class Config:
     material: Material
     densities: Densities
@@ -197,6 +215,8 @@ class Config:
     poling: Poling
     firmware: Firmware
     link: Link
+    sensor: Sensor
+    realtime: Realtime
 
     # --- derived quantities -------------------------------------------------
     @property
@@ -228,6 +248,7 @@ _SECTION_TYPES = {
     "material": Material, "densities": Densities, "quadrature": Quadrature, "actuator": Actuator,
     "dac": Dac, "inverse": Inverse, "controller": Controller, "simulation": Simulation,
     "reference": Reference, "initial": Initial, "poling": Poling, "firmware": Firmware, "link": Link,
+    "sensor": Sensor, "realtime": Realtime,
 }
 
 
@@ -336,6 +357,7 @@ def _cross_checks(cfg: Config) -> None:
                           f"({cfg.reference.offset!r}) so that the reference strain stays positive "
                           f"(relative error is |eps - eps_d| / |eps_d|)")
     _physical_cross_checks(cfg)
+    _realtime_checks(cfg)
 
 
 MAX_POLE = 1e12                  # 1/s: a mechanical time constant of at least 1 ps
@@ -374,6 +396,15 @@ def _physical_cross_checks(cfg: Config) -> None:
     if link.timeout <= wire:
         raise ConfigError(f"link.timeout = {link.timeout!r}: must be > {wire:.3g} s, the time a request and "
                           f"its answer take on the wire at link.baud = {link.baud} bit/s")
+
+
+def _realtime_checks(cfg: Config) -> None:
+    s, r = cfg.sensor, cfg.reference
+    top = s.offset + s.gain * (2 ** s.adc_bits - 1)
+    if not s.offset <= r.offset - r.amplitude or not r.offset + r.amplitude <= top:
+        raise ConfigError(f"sensor.gain = {s.gain!r}: the sensor range [{s.offset:g}, {top:g}] (sensor.offset "
+                          f"+ gain * (2^adc_bits - 1)) must hold the reference [{r.offset - r.amplitude:g}, "
+                          f"{r.offset + r.amplitude:g}]")
 
 
 def dac_field(cfg: Config, code):

@@ -22,6 +22,7 @@ TEMPLATES = Path(__file__).resolve().parent / "templates"
 CORE_FILES = ("hemsmc_config.h", "hemsmc_tables.h", "hemsmc_core.h", "hemsmc_core.c")
 PLANT_FILES = ("hemsmc_plant.h", "hemsmc_plant.c")
 EXAMPLE_FILE = "hemsmc_example.c"     # the call sequence as a program (init, update, advance)
+REALTIME_FILES = ("hemsmc_realtime.h",)
 
 
 def c_double(x) -> str:
@@ -84,10 +85,23 @@ def plant_context(cfg: Config) -> dict:
                 fp_max_iter=cfg.simulation.fixed_point_max_iter, fp_tol=cfg.simulation.fixed_point_tol)
 
 
+def realtime_context(cfg: Config) -> dict:
+    """Values of hemsmc_realtime.h: the control timer rate, [sensor], [realtime] and the reference."""
+    import math
+    period = cfg.simulation.h * cfg.simulation.control_period
+    s, rt, r = cfg.sensor, cfg.realtime, cfg.reference
+    return dict(rate_hz=max(1, int(round(1.0 / period))), buffer=rt.buffer, decimation=rt.decimation,
+                underrun_safe=int(rt.underrun == "safe"), link_loss_safe=int(rt.link_loss == "safe"),
+                source_target=int(rt.reference == "target"), adc_bits=s.adc_bits, gain=s.gain, offset=s.offset,
+                ref_offset=r.offset, ref_amplitude=r.amplitude, ref_omega=2 * math.pi * r.frequency,
+                ref_step=r.frequency * period)
+
+
 def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
-             example: bool = False) -> Generated:
-    """All generated files for cfg (the core; with `plant`, the host plant and closed loop; with
-    `example`, hemsmc_example.c)."""
+             example: bool = False, vplant: bool = False) -> Generated:
+    """All generated files for cfg (the core and the real-time constants; with `plant`, the host plant
+    and closed loop; with `example`, hemsmc_example.c; with `vplant`, the MCU's virtual actuator,
+    codegen/vplant.py)."""
     real = cfg.firmware.real
     real_size = 4 if real == "float" else 8
     t = tables if tables is not None else choose_core_tables(cfg)
@@ -96,9 +110,15 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
                dac_levels=cfg.dac_levels, t=t, real=real, real_size=real_size,
                control_period=cfg.simulation.control_period,
                safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=cfg.reference)
-    names = CORE_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
+    names = CORE_FILES + REALTIME_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
+    ctx["rt"] = realtime_context(cfg)
     if plant:
         ctx["p"] = plant_context(cfg)
+    if vplant:
+        from . import vplant as vplant_mod
+        vt = vplant_mod.build_vplant_tables(cfg)
+        ctx.update(v=vt, vc=vt.core)
+        names += vplant_mod.FILES
     env = environment(real)
     files = {name: env.get_template(name + ".j2").render(**ctx) for name in names}
     report = dict(config_hash=h, real=real, dac_bits=cfg.dac.bits, n_Fc=t.n_Fc, n_EI=t.n_EI,
@@ -107,6 +127,9 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
                   study=[dict(n_Fc=n, forward_error=e) for n, e in t.study],
                   flash_bytes=t.flash_bytes(real_size), ram_bytes=t.ram_bytes(real_size),
                   max_trials=t.max_trials)
+    if vplant:
+        report["vplant"] = dict(n_Fc=vt.core.n_Fc, n_EI=vt.core.n_EI, forward_error=vt.core.forward_error,
+                                flash_bytes=vt.flash_bytes(real_size))
     return Generated(files, t, report)
 
 

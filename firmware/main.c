@@ -6,6 +6,7 @@
 #include "hal.h"
 #include "hemsmc_core.h"
 #include "protocol.h"
+#include "realtime.h"
 #ifdef HEMSMC_WITH_PLANT
 #include "hemsmc_plant.h"
 #endif
@@ -170,6 +171,8 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
 static void handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
+    if (hemsmc_rt_handle(payload, len))
+        return;
     if (seq == last_seq && type == last_type) {
         transmit(wire, last_wire_len);   /* a retry: answer again, do not redo */
         return;
@@ -204,6 +207,7 @@ int main(void)
     uint32_t last_valid, safe_ticks;
     hemsmc_hal_init();
     hemsmc_init(&ws);
+    hemsmc_rt_init();
     hemsmc_rx_init(&rx);
     hemsmc_hal_dac_write(HEMSMC_SAFE_CODE);
     safe_ticks = (uint32_t)((uint64_t)HEMSMC_SAFE_TIMEOUT_US * hemsmc_hal_tick_hz() / 1000000u);
@@ -216,7 +220,7 @@ int main(void)
                 last_valid = hemsmc_hal_ticks();
                 handle(request, (size_t)n);
             }
-        } else if (!safe && hemsmc_hal_ticks() - last_valid > safe_ticks) {
+        } else if (!safe && !hemsmc_rt_active() && hemsmc_hal_ticks() - last_valid > safe_ticks) {
             hemsmc_hal_dac_write(HEMSMC_SAFE_CODE);
             safe = 1;
             safe_msg[0] = HEMSMC_MSG_SAFE;
@@ -225,6 +229,7 @@ int main(void)
             hemsmc_put_u32(safe_msg + 3, rx.frames_bad);
             transmit(safe_wire, hemsmc_frame_encode(safe_msg, sizeof safe_msg, safe_wire));
         }
+        hemsmc_rt_poll();
         hemsmc_hal_poll();
     }
 }

@@ -37,6 +37,45 @@
 
 #define HEMSMC_SAFE_SILENCE 1       /* no valid frame within link.safe_timeout */
 
+/* Real-time mode (firmware/realtime.h): the firmware closes the loop on its own control timer.
+ * host -> firmware */
+#define HEMSMC_MSG_RT_START 0x10    /* body: source u8 (0 stream, 1 target), periods u32 (0: until STOP),
+                                     * prefill u16 (stream: start once this many samples are buffered),
+                                     * period_us u32 (0: the config's) -> RT_ACK */
+#define HEMSMC_MSG_RT_REF 0x11      /* body: first period u32, n u8, n x (eps_ref, eps_ref_dot) real; unanswered */
+#define HEMSMC_MSG_RT_STOP 0x12     /* body: none -> RT_REPORT */
+#define HEMSMC_MSG_RT_STATUS 0x13   /* body: none -> RT_REPORT; also keeps the link alive */
+/* firmware -> host */
+#define HEMSMC_MSG_RT_ACK 0xA0      /* body: status u8, buffer u16, max batch u8, decimation u16, rate_hz u32,
+                                     * tick_hz u32 */
+#define HEMSMC_MSG_RT_ROW 0xA1      /* telemetry, unasked, seq 0: row u32, period u32, flags u8, code u16,
+                                     * level u16, update ticks u32, eps, eps_ref, u, s, eps_mat of the
+                                     * virtual plant over the period (NaN on hardware) (real) */
+#define HEMSMC_MSG_RT_REPORT 0xA2   /* body: see realtime.c put_report; unasked (seq 0) at the end of a run */
+
+#define HEMSMC_RT_OK 0
+#define HEMSMC_RT_BUSY 1            /* START while a run is on */
+#define HEMSMC_RT_BAD 2             /* START with a bad source or period */
+#define HEMSMC_ERR_RT_BUSY 5        /* ERROR code: a lockstep message while a real-time run is on */
+
+/* RT_ROW flags */
+#define HEMSMC_RT_F_OVERRUN 0x01    /* the update ran into the next period (or this period was skipped for it) */
+#define HEMSMC_RT_F_UNDERRUN 0x02   /* no reference sample for this period */
+#define HEMSMC_RT_F_SAFE 0x04       /* the DAC holds the safe code */
+#define HEMSMC_RT_F_SENSOR_SAT 0x08 /* the strain read is at an end of the ADC range */
+#define HEMSMC_RT_F_DAC_SAT 0x10    /* the code is at an end of the inverse's search range */
+#define HEMSMC_RT_F_SKIPPED 0x20    /* no update this period (the previous one overran): the code is held */
+#define HEMSMC_RT_F_REJECTED 0x40   /* the core rejected the input (NaN, inf, out of range) */
+
+/* RT_REPORT state and reason */
+#define HEMSMC_RT_IDLE 0
+#define HEMSMC_RT_ARMED 1           /* started, waiting for the prefill */
+#define HEMSMC_RT_RUNNING 2
+#define HEMSMC_RT_END_NONE 0
+#define HEMSMC_RT_END_DONE 1        /* all periods run */
+#define HEMSMC_RT_END_STOP 2        /* RT_STOP */
+#define HEMSMC_RT_END_LINK 3        /* link.safe_timeout of silence with realtime.link_loss = "safe" */
+
 uint32_t hemsmc_crc32(const uint8_t *data, size_t n);
 
 /* payload -> wire bytes (0x00, COBS of payload + CRC, 0x00); returns the number of bytes */

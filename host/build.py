@@ -22,7 +22,7 @@ from hemsmc.firmware import FIRMWARE_DIR
 
 WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
 FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]
-FIRMWARE_SOURCES = ("main.c", "protocol.c")
+FIRMWARE_SOURCES = ("main.c", "protocol.c", "realtime.c")
 BOARD_COMMON = ("txq.c",)   # shared by the boards (their Makefiles add it themselves)
 
 
@@ -95,7 +95,8 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build
     report_path = directory / "gen" / "hemsmc_report.json"
     if binary.exists() and report_path.exists():
         return Build(target, directory, binary, json.loads(report_path.read_text()))
-    gen = render.generate(cfg, plant=(target == "host"))
+    # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read
+    gen = render.generate(cfg, plant=(target == "host"), vplant=(target == "mps2-an386"))
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render.write(gen, tmp / "gen")
@@ -123,6 +124,7 @@ def _run(cmd: list[str], cwd: Path) -> None:
 def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
     fw = FIRMWARE_DIR
     cmd = [cc, *warning_flags(cfg.firmware.real), *sanitize_flags(), "-O2", "-DHEMSMC_WITH_PLANT",
+           "-DHEMSMC_VIRTUAL_ACTUATOR",
            f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
            "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES + BOARD_COMMON],
            str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]
@@ -131,10 +133,11 @@ def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
 
 def _compile_mcu(cfg: Config, directory: Path) -> None:
     board = FIRMWARE_DIR / "boards" / "mps2-an386"
-    srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c",
+    srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c", directory / "gen" / "hemsmc_vplant.c",
                                     *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])
     cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc", f"SRCS={srcs}",
-           f"INC={directory / 'gen'} {FIRMWARE_DIR}", f"EXTRA_CFLAGS={mcu_extra_flags(cfg)}"]
+           f"INC={directory / 'gen'} {FIRMWARE_DIR}",
+           f"EXTRA_CFLAGS={mcu_extra_flags(cfg)} -DHEMSMC_VIRTUAL_ACTUATOR"]
     _run(cmd, directory)
 
 
@@ -170,7 +173,7 @@ HIL = $(HEMSMC) hil --port socket://127.0.0.1:$(PORT) --config hemsmc_config.tom
 .PHONY: all qemu hil session clean
 all:
 \t$(MAKE) -C boards/{board} OUT=$(CURDIR)/build NAME=hemsmc \\
-\t\tSRCS="$(CURDIR)/hemsmc_core.c $(CURDIR)/main.c $(CURDIR)/protocol.c" INC="$(CURDIR)" \\
+\t\tSRCS="$(CURDIR)/hemsmc_core.c $(CURDIR)/main.c $(CURDIR)/protocol.c $(CURDIR)/realtime.c" INC="$(CURDIR)" \\
 \t\tEXTRA_CFLAGS="{extra}"
 
 qemu: all
@@ -200,7 +203,8 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
     out_dir = Path(out_dir)
     gen = render.generate(cfg, plant=False)
     render.write(gen, out_dir)
-    for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h"):
+    for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h", "realtime.c", "realtime.h",
+                 "virtual_actuator.h"):
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("echo_test.c"))

@@ -1,18 +1,31 @@
 /* Host board: the firmware as a POSIX process. UART = stdin/stdout (a pipe or a pty), tick =
  * CLOCK_MONOTONIC in microseconds, DAC = a variable. End of input ends the process. Output goes
  * through a transmit queue to a non-blocking stdout: a host that stops reading never stalls
- * the firmware (the queue fills and the firmware drops and counts frames). */
+ * the firmware (the queue fills and the firmware drops and counts frames).
+ *
+ * Control timer: a POSIX interval timer on CLOCK_MONOTONIC delivering SIGALRM; the kernel keeps the
+ * period on its own grid (no drift), and the handler interrupts the main loop as a timer interrupt
+ * does on an MCU (the signal is blocked while its handler runs, so a tick never nests). Strain
+ * sensor: the virtual actuator, the converged plant of hemsmc_plant.c, stepped in the handler one
+ * control period (control_period substeps) with the code the DAC holds, before the tick. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
+#include <signal.h>
 #include <stdlib.h>
+#include <string.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
 
 #include "hal.h"
 #include "txq.h"
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+#include "hemsmc_plant.h"
+#include "hemsmc_realtime.h"
+#include "virtual_actuator.h"
+#endif
 
 static uint8_t in_buf[4096];
 static uint8_t tx_storage[1u << 16];
@@ -113,4 +126,104 @@ uint32_t hemsmc_hal_tick_hz(void)
 void hemsmc_hal_dac_write(uint32_t code)
 {
     dac_code = code;
+}
+
+/* ---- real-time mode ---- */
+
+static timer_t control_timer;
+static int control_timer_made;
+
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+static hemsmc_plant va;
+static double va_eps, va_eps_mat;
+static int va_started;
+static uint32_t va_ticks_max;
+
+void hemsmc_va_reset(void)
+{
+    hemsmc_plant_init(&va, HEMSMC_RT_EPS0);
+    va_eps = va.eps;
+    va_eps_mat = 0.0;
+    va_started = 0;
+    va_ticks_max = 0;
+}
+
+hemsmc_real hemsmc_va_eps_mat(void)
+{
+    return (hemsmc_real)va_eps_mat;
+}
+
+uint32_t hemsmc_va_ticks_max(void)
+{
+    return va_ticks_max;
+}
+
+/* `periods` control periods of the plant at the code the DAC holds (none before the first tick) */
+static void va_step(int periods)
+{
+    const uint32_t t = hemsmc_hal_ticks();
+    int p, k;
+    if (!va_started) {
+        va_started = 1;
+        return;
+    }
+    for (p = 0; p < periods; ++p)
+        for (k = 0; k < HEMSMC_CONTROL_PERIOD; ++k)
+            hemsmc_plant_step(&va, (uint16_t)dac_code, 1, &va_eps, &va_eps_mat);
+    if (hemsmc_hal_ticks() - t > va_ticks_max)
+        va_ticks_max = hemsmc_hal_ticks() - t;
+}
+#endif
+
+static void on_control_timer(int sig)
+{
+    const int saved = errno;
+    (void)sig;
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    va_step(1 + timer_getoverrun(control_timer));   /* expirations merged while a tick ran */
+#endif
+    hemsmc_control_tick();
+    errno = saved;
+}
+
+void hemsmc_hal_control_timer_start(uint32_t rate_hz)
+{
+    struct sigaction sa;
+    struct itimerspec its;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_control_timer;
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = SA_RESTART;
+    sigaction(SIGALRM, &sa, NULL);
+    if (!control_timer_made) {
+        struct sigevent sev;
+        memset(&sev, 0, sizeof sev);
+        sev.sigev_notify = SIGEV_SIGNAL;
+        sev.sigev_signo = SIGALRM;
+        if (timer_create(CLOCK_MONOTONIC, &sev, &control_timer) != 0)
+            exit(3);
+        control_timer_made = 1;
+    }
+    its.it_interval.tv_sec = (time_t)(rate_hz > 1 ? 0 : 1);
+    its.it_interval.tv_nsec = rate_hz > 1 ? (long)(1000000000u / rate_hz) : 0;
+    its.it_value = its.it_interval;
+    timer_settime(control_timer, 0, &its, NULL);
+}
+
+void hemsmc_hal_control_timer_stop(void)
+{
+    struct itimerspec its;
+    memset(&its, 0, sizeof its);
+    if (control_timer_made)
+        timer_settime(control_timer, 0, &its, NULL);
+}
+
+uint32_t hemsmc_hal_strain_read(void)
+{
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    const double c = ((double)va_eps - (double)HEMSMC_SENSOR_OFFSET) / (double)HEMSMC_SENSOR_GAIN + 0.5;
+    return c <= 0.0 ? 0u : (c >= (double)HEMSMC_SENSOR_MAX ? HEMSMC_SENSOR_MAX : (uint32_t)c);
+#else
+    return 0u;   /* no sensor on this build */
+#endif
 }

@@ -1,7 +1,23 @@
 /* hal.h for QEMU's mps2-an386 machine (Cortex-M4F at 25 MHz): CMSDK UART0 and SysTick.
- * The FPU is enabled by Reset_Handler (startup.c), before any C code runs. */
+ * The FPU is enabled by Reset_Handler (startup.c), before any C code runs.
+ *
+ * Control timer: CMSDK APB TIMER0 (0x40000000, IRQ 8), which counts the same 25 MHz clock as SysTick:
+ * RELOAD = 25 MHz / rate - 1 gives the period exactly in SysTick ticks, with no drift, and SysTick
+ * stays the free-running tick counter. TIMER0's interrupt has the highest priority (0), SysTick's
+ * (a period counter) the lowest. Under QEMU -icount shift=S every instruction is 2^S ns of virtual
+ * time and both timers count 25 MHz of that time: at 1 kHz the period is 25,000 ticks = 1 ms of
+ * the target's (virtual) clock, i.e. 10^6 / 2^S instructions.
+ *
+ * Built with HEMSMC_VIRTUAL_ACTUATOR (for QEMU) the strain sensor is served by the tabulated plant
+ * of hemsmc_vplant.c, stepped in the timer interrupt before the control tick; without it this board
+ * has no sensor and reads 0 counts. */
 #include "hal.h"
 #include "txq.h"
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+#include "hemsmc_realtime.h"
+#include "hemsmc_vplant.h"
+#include "virtual_actuator.h"
+#endif
 
 #define REG(addr) (*(volatile uint32_t *)(addr))
 
@@ -37,7 +53,21 @@ static hemsmc_txq txq;
 /* This board has no DAC: the last code is kept here, for a debugger or a test to read. */
 volatile uint32_t hemsmc_board_dac_code;
 
+#define TIMER0_CTRL REG(0x40000000u)
+#define TIMER0_VALUE REG(0x40000004u)
+#define TIMER0_RELOAD REG(0x40000008u)
+#define TIMER0_INTCLEAR REG(0x4000000Cu)
+#define TIMER_CTRL_ENABLE (1u << 0)
+#define TIMER_CTRL_IRQ (1u << 3)
+#define TIMER0_IRQ 8u
+#define NVIC_ISER0 REG(0xE000E100u)
+#define NVIC_ICER0 REG(0xE000E180u)
+#define NVIC_ICPR0 REG(0xE000E280u)
+#define NVIC_IPR_BYTE(irq) (*(volatile uint8_t *)(0xE000E400u + (irq)))
+#define SCB_SHPR3 REG(0xE000ED20u)   /* bits 31..24: SysTick priority */
+
 void SysTick_Handler(void); /* overrides the weak one in startup.c */
+void TIMER0_Handler(void);
 
 void SysTick_Handler(void)
 {
@@ -49,6 +79,8 @@ void hemsmc_hal_init(void)
     UART0_BAUDDIV = CPU_HZ / UART_BAUD;
     UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
 
+    SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu) | (0xFFu << 24);   /* SysTick: lowest priority */
+    NVIC_IPR_BYTE(TIMER0_IRQ) = 0;                           /* control timer: highest */
     SYST_RVR = SYST_RELOAD;
     SYST_CVR = 0; /* any write clears it: the count starts from the reload value */
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
@@ -112,4 +144,82 @@ uint32_t hemsmc_hal_tick_hz(void)
 void hemsmc_hal_dac_write(uint32_t code)
 {
     hemsmc_board_dac_code = code;
+}
+
+/* ---- real-time mode ---- */
+
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+static hemsmc_vplant va;
+static uint8_t va_started;
+static uint32_t va_ticks_max;
+
+void hemsmc_va_reset(void)
+{
+    hemsmc_vplant_init(&va);
+    va_started = 0;
+    va_ticks_max = 0;
+}
+
+hemsmc_real hemsmc_va_eps_mat(void)
+{
+    return va.eps_mat;
+}
+
+uint32_t hemsmc_va_ticks_max(void)
+{
+    return va_ticks_max;
+}
+
+/* one control period of the plant at the code the DAC holds (none before the first tick) */
+static void va_step(void)
+{
+    const uint32_t t = hemsmc_hal_ticks();
+    uint32_t dt;
+    if (!va_started) {
+        va_started = 1;
+        return;
+    }
+    hemsmc_vplant_period(&va, (uint16_t)hemsmc_board_dac_code);
+    dt = hemsmc_hal_ticks() - t;
+    if (dt > va_ticks_max)
+        va_ticks_max = dt;
+}
+#endif
+
+void TIMER0_Handler(void)
+{
+    TIMER0_INTCLEAR = 1u;
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    va_step();
+#endif
+    hemsmc_control_tick();
+}
+
+void hemsmc_hal_control_timer_start(uint32_t rate_hz)
+{
+    TIMER0_CTRL = 0;
+    TIMER0_RELOAD = CPU_HZ / rate_hz - 1u;
+    TIMER0_VALUE = CPU_HZ / rate_hz - 1u;
+    TIMER0_INTCLEAR = 1u;
+    NVIC_ICPR0 = 1u << TIMER0_IRQ;
+    NVIC_ISER0 = 1u << TIMER0_IRQ;
+    TIMER0_CTRL = TIMER_CTRL_ENABLE | TIMER_CTRL_IRQ;
+}
+
+void hemsmc_hal_control_timer_stop(void)
+{
+    TIMER0_CTRL = 0;
+    NVIC_ICER0 = 1u << TIMER0_IRQ;
+    TIMER0_INTCLEAR = 1u;
+    NVIC_ICPR0 = 1u << TIMER0_IRQ;
+}
+
+uint32_t hemsmc_hal_strain_read(void)
+{
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    const hemsmc_real c = (va.eps - HEMSMC_SENSOR_OFFSET) / HEMSMC_SENSOR_GAIN + (hemsmc_real)0.5;
+    return c <= 0 ? 0u : (c >= (hemsmc_real)HEMSMC_SENSOR_MAX ? HEMSMC_SENSOR_MAX : (uint32_t)c);
+#else
+    return 0u;   /* no sensor on this board */
+#endif
 }

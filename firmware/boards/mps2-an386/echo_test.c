@@ -51,3 +51,8 @@ int main(void)
         }
     }
 }
+
+/* The control timer is never started here; the board's timer interrupt needs the symbol. */
+void hemsmc_control_tick(void)
+{
+}

@@ -1,0 +1,488 @@
+/* realtime.c: the real-time mode (see realtime.h).
+ *
+ * Concurrency: hemsmc_control_tick runs in the control-timer interrupt (a signal on the host
+ * board), everything else in the main loop, which the tick preempts and never the reverse. Each
+ * ring has one producer and one consumer, each index written by one side only: the reference ring
+ * is filled by the main loop and emptied by the tick, the telemetry ring the other way round.
+ *
+ * Timing: the tick is one period of the board's timer, whose hardware keeps the period (no drift
+ * by construction). t0 is the first tick; period k starts at t0 + k P. An update still running at
+ * t0 + (k + 1) P is an overrun: counted, flagged, and the tick that came meanwhile (pending since)
+ * is skipped, so the loop does not catch up late; it runs again at the next period, on the grid.
+ * Ticks that merged while the interrupt was busy for more than a whole period are found from the
+ * clock and counted as skipped periods. A skipped or underrun period steps the inverse model with
+ * the code the DAC holds, so the model stays in step with the actuator. */
+#include <math.h>
+#include <string.h>
+
+#include "hal.h"
+#include "hemsmc_core.h"
+#include "hemsmc_realtime.h"
+#include "protocol.h"
+#include "realtime.h"
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+#include "virtual_actuator.h"
+#endif
+
+#define RS ((size_t)sizeof(hemsmc_real))
+#define ROW_BODY (17 + 5 * RS)
+#define REPORT_BODY 75
+#define MAX_BATCH_FIT ((HEMSMC_FRAME_MAX - 7) / (2 * RS))
+#define MAX_BATCH (MAX_BATCH_FIT > 255 ? 255 : MAX_BATCH_FIT)
+#define TELEMETRY_ROWS 64   /* rows queued for the link; a full queue drops (the host sees the gap) */
+
+#if HEMSMC_REAL_IS_FLOAT
+#define SIN_REAL sinf
+#define COS_REAL cosf
+#else
+#define SIN_REAL sin
+#define COS_REAL cos
+#endif
+
+typedef struct {
+    uint32_t period;
+    hemsmc_real ref, ref_dot;
+} ref_sample;
+
+typedef struct {
+    uint32_t row, period, ticks;
+    uint16_t code, level;
+    uint8_t flags;
+    hemsmc_real eps, ref, u, s, truth;
+} rt_row;
+
+/* reference ring: head written by the main loop, tail by the tick (free-running counts) */
+static ref_sample ring[HEMSMC_RT_BUFFER];
+static volatile uint32_t ring_head, ring_tail;
+/* telemetry ring: head written by the tick, tail by the main loop */
+static rt_row rows[TELEMETRY_ROWS];
+static volatile uint32_t rows_head, rows_tail;
+
+static hemsmc_workspace ws;   /* its own core state: a lockstep session never touches it */
+static volatile uint8_t state = HEMSMC_RT_IDLE, end_reason, report_due;
+static uint8_t source, last_start_seq;
+static uint32_t periods_wanted, prefill, rate_hz, period_ticks, safe_ticks, last_rx;
+
+/* tick state: written by the tick only (read by reports) */
+static uint32_t t0, k, last_entry;
+static uint8_t started, skip, safe = 1, have_pending;
+static uint16_t code = HEMSMC_SAFE_CODE;
+static hemsmc_real phase;
+static uint32_t phase_k;
+static rt_row pending;
+
+/* counters of the run */
+static volatile uint32_t n_periods, n_updates, n_overruns, n_skipped, n_underruns, n_late, n_overflow,
+    n_rows, n_rows_dropped, n_rejected, ticks_max, interval_min, interval_max;
+static uint32_t tx_dropped;
+
+static uint8_t out[HEMSMC_WIRE_MAX(REPORT_BODY + 2)];
+static uint8_t msg[REPORT_BODY + 2];
+
+static void put_real(uint8_t *p, hemsmc_real v)
+{
+    memcpy(p, &v, sizeof v);
+}
+
+static hemsmc_real get_real(const uint8_t *p)
+{
+    hemsmc_real v;
+    memcpy(&v, p, sizeof v);
+    return v;
+}
+
+/* a whole frame or none, never waiting (as main.c's transmit) */
+static int send_frame(uint8_t type, uint8_t seq, size_t body_len)
+{
+    size_t n;
+    msg[0] = type;
+    msg[1] = seq;
+    n = hemsmc_frame_encode(msg, body_len + 2, out);
+    if (hemsmc_hal_uart_tx_free() < n) {
+        tx_dropped++;
+        return 0;
+    }
+    hemsmc_hal_uart_write(out, n);
+    return 1;
+}
+
+static void send_error(uint8_t seq, uint8_t error, uint8_t type)
+{
+    msg[2] = error;
+    msg[3] = type;
+    send_frame(HEMSMC_MSG_ERROR, seq, 2);
+}
+
+void hemsmc_rt_init(void)
+{
+    safe_ticks = (uint32_t)((uint64_t)HEMSMC_SAFE_TIMEOUT_US * hemsmc_hal_tick_hz() / 1000000u);
+    hemsmc_init(&ws);
+}
+
+int hemsmc_rt_active(void)
+{
+    return state != HEMSMC_RT_IDLE;
+}
+
+/* ---- the control path (interrupt) ---- */
+
+static void queue_row(const rt_row *r)
+{
+    const uint32_t head = rows_head;
+    if (head - rows_tail >= TELEMETRY_ROWS) {
+        n_rows_dropped++;
+        return;
+    }
+    rows[head % TELEMETRY_ROWS] = *r;
+    rows_head = head + 1;
+}
+
+/* the row of the last period is published once the plant's period is known (at the next tick) */
+static void publish_pending(int with_truth)
+{
+    if (!have_pending)
+        return;
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    pending.truth = with_truth ? hemsmc_va_eps_mat() : (hemsmc_real)NAN;
+#else
+    (void)with_truth;
+    pending.truth = (hemsmc_real)NAN;
+#endif
+    queue_row(&pending);
+    have_pending = 0;
+}
+
+static void finish(uint8_t reason)
+{
+    state = HEMSMC_RT_IDLE;          /* first: a tick that still comes returns at once */
+    hemsmc_hal_control_timer_stop();
+    hemsmc_hal_dac_write(HEMSMC_SAFE_CODE);
+    code = HEMSMC_SAFE_CODE;
+    safe = 1;
+    publish_pending(reason == HEMSMC_RT_END_DONE);
+    end_reason = reason;
+    report_due = 1;
+}
+
+/* the reference of period k: 1 and the sample, or 0 (an underrun) */
+static int reference(uint32_t period, hemsmc_real *ref, hemsmc_real *ref_dot)
+{
+    if (source) {
+        while (phase_k < period) {       /* one step a period, so a long run keeps its precision */
+            phase += HEMSMC_REF_STEP;
+            if (phase >= 1)
+                phase -= 1;
+            phase_k++;
+        }
+        *ref = HEMSMC_REF_OFFSET + HEMSMC_REF_AMPLITUDE * SIN_REAL((hemsmc_real)6.28318530717958647692 * phase);
+        *ref_dot = HEMSMC_REF_AMPLITUDE * HEMSMC_REF_OMEGA
+            * COS_REAL((hemsmc_real)6.28318530717958647692 * phase);
+        return 1;
+    }
+    while (ring_head != ring_tail) {
+        const ref_sample *r = &ring[ring_tail % HEMSMC_RT_BUFFER];
+        if (r->period > period)
+            return 0;                    /* the host is ahead of a gap: this period has none */
+        ring_tail = ring_tail + 1;
+        if (r->period == period) {
+            *ref = r->ref;
+            *ref_dot = r->ref_dot;
+            return 1;
+        }
+        n_late++;                        /* a sample for a period already gone */
+    }
+    return 0;
+}
+
+void hemsmc_control_tick(void)
+{
+    const uint32_t t = hemsmc_hal_ticks();
+    uint32_t counts, t1;
+    hemsmc_real ref = (hemsmc_real)NAN, ref_dot = 0, eps;
+    hemsmc_output o;
+    uint8_t flags = 0;
+    if (state != HEMSMC_RT_RUNNING)
+        return;
+    if (!started) {
+        started = 1;
+        t0 = last_entry = t;
+        k = 0;
+    } else {
+        const uint32_t interval = t - last_entry;
+        uint32_t late;
+        if (interval < interval_min)
+            interval_min = interval;
+        if (interval > interval_max)
+            interval_max = interval;
+        last_entry = t;
+        k++;
+        late = t - (t0 + k * period_ticks);
+        if ((int32_t)late >= (int32_t)period_ticks) {   /* ticks merged while we were busy */
+            const uint32_t extra = late / period_ticks;
+            k += extra;
+            n_skipped += extra;
+            n_overruns++;
+        }
+    }
+    publish_pending(1);
+    if (periods_wanted && k >= periods_wanted) {
+        finish(HEMSMC_RT_END_DONE);
+        return;
+    }
+    n_periods = k + 1;
+    counts = hemsmc_hal_strain_read();
+    if (counts > HEMSMC_SENSOR_MAX)
+        counts = HEMSMC_SENSOR_MAX;
+    if (counts == 0 || counts == HEMSMC_SENSOR_MAX)
+        flags |= HEMSMC_RT_F_SENSOR_SAT;
+    eps = HEMSMC_SENSOR_OFFSET + HEMSMC_SENSOR_GAIN * (hemsmc_real)counts;
+    o.u = o.s = (hemsmc_real)NAN;
+    if (skip) {
+        skip = 0;
+        n_skipped++;
+        flags |= HEMSMC_RT_F_SKIPPED | HEMSMC_RT_F_OVERRUN;
+        (void)reference(k, &ref, &ref_dot);      /* this period's sample is spent */
+        hemsmc_advance(&ws, code);
+    } else if (!reference(k, &ref, &ref_dot)) {
+        n_underruns++;
+        flags |= HEMSMC_RT_F_UNDERRUN;
+        if (HEMSMC_RT_UNDERRUN_SAFE) {
+            code = HEMSMC_SAFE_CODE;
+            safe = 1;
+        }
+        hemsmc_hal_dac_write(code);
+        hemsmc_advance(&ws, code);
+    } else {
+        hemsmc_input in;
+        in.eps = eps;
+        in.eps_ref = ref;
+        in.eps_ref_dot = ref_dot;
+        if (hemsmc_update(&ws, &in, 1, &o) == HEMSMC_OK) {
+            code = o.code;
+            safe = 0;
+            n_updates++;
+        } else {
+            n_rejected++;
+            flags |= HEMSMC_RT_F_REJECTED;
+            code = HEMSMC_SAFE_CODE;
+            safe = 1;
+            hemsmc_advance(&ws, code);
+        }
+        hemsmc_hal_dac_write(code);
+    }
+    t1 = hemsmc_hal_ticks();
+    if (!(flags & HEMSMC_RT_F_SKIPPED) && t1 - t > ticks_max)
+        ticks_max = t1 - t;
+    if (t1 - (t0 + k * period_ticks) > period_ticks) {   /* still running at the next tick */
+        n_overruns++;
+        flags |= HEMSMC_RT_F_OVERRUN;
+        skip = 1;
+    }
+    if (safe)
+        flags |= HEMSMC_RT_F_SAFE;
+    if (code == HEMSMC_CODE_LO || code == HEMSMC_CODE_HI)
+        flags |= HEMSMC_RT_F_DAC_SAT;
+    if (k % HEMSMC_RT_DECIMATION == 0) {
+        pending.row = n_rows++;
+        pending.period = k;
+        pending.ticks = t1 - t;
+        pending.code = code;
+        pending.level = (uint16_t)(ring_head - ring_tail);
+        pending.flags = flags;
+        pending.eps = eps;
+        pending.ref = ref;
+        pending.u = o.u;
+        pending.s = o.s;
+        have_pending = 1;
+    }
+}
+
+/* ---- messages and background work (main loop) ---- */
+
+static void ack(uint8_t seq, uint8_t status)
+{
+    uint8_t *p = msg + 2;
+    p[0] = status;
+    hemsmc_put_u16(p + 1, HEMSMC_RT_BUFFER);
+    p[3] = (uint8_t)MAX_BATCH;
+    hemsmc_put_u16(p + 4, (uint16_t)HEMSMC_RT_DECIMATION);
+    hemsmc_put_u32(p + 6, rate_hz);
+    hemsmc_put_u32(p + 10, hemsmc_hal_tick_hz());
+    send_frame(HEMSMC_MSG_RT_ACK, seq, 14);
+}
+
+static void start(uint8_t seq, const uint8_t *body, size_t len)
+{
+    uint32_t period_us;
+    if (len != 11) {
+        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_RT_START);
+        return;
+    }
+    if (state != HEMSMC_RT_IDLE) {
+        ack(seq, seq == last_start_seq ? HEMSMC_RT_OK : HEMSMC_RT_BUSY);   /* a retry is answered again */
+        return;
+    }
+    period_us = hemsmc_get_u32(body + 7);
+    if (body[0] > 1 || (period_us && (period_us < 10 || 1000000u % period_us))) {
+        ack(seq, HEMSMC_RT_BAD);
+        return;
+    }
+    source = body[0];
+    periods_wanted = hemsmc_get_u32(body + 1);
+    prefill = hemsmc_get_u16(body + 5);
+    if (prefill > HEMSMC_RT_BUFFER)
+        prefill = HEMSMC_RT_BUFFER;
+    rate_hz = period_us ? 1000000u / period_us : HEMSMC_RT_RATE_HZ;
+    period_ticks = hemsmc_hal_tick_hz() / rate_hz;
+    last_start_seq = seq;
+    hemsmc_init(&ws);
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    hemsmc_va_reset();
+#endif
+    ring_head = ring_tail = 0;
+    rows_head = rows_tail = 0;
+    started = skip = have_pending = 0;
+    phase = 0;
+    phase_k = 0;
+    n_periods = n_updates = n_overruns = n_skipped = n_underruns = n_late = n_overflow = 0;
+    n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = 0;
+    interval_min = 0xFFFFFFFFu;
+    tx_dropped = 0;
+    end_reason = HEMSMC_RT_END_NONE;
+    report_due = 0;
+    state = HEMSMC_RT_ARMED;
+    ack(seq, HEMSMC_RT_OK);
+}
+
+static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
+{
+    uint32_t first, i, n;
+    if (len < 5 || len != 5 + (size_t)body[4] * 2 * RS) {
+        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_RT_REF);
+        return;
+    }
+    first = hemsmc_get_u32(body);
+    n = body[4];
+    for (i = 0; i < n; ++i) {
+        const uint32_t head = ring_head;
+        ref_sample *r;
+        if (head - ring_tail >= HEMSMC_RT_BUFFER) {
+            n_overflow += n - i;      /* the host sent more than its credit */
+            return;
+        }
+        r = &ring[head % HEMSMC_RT_BUFFER];
+        r->period = first + i;
+        r->ref = get_real(body + 5 + i * 2 * RS);
+        r->ref_dot = get_real(body + 5 + i * 2 * RS + RS);
+        ring_head = head + 1;
+    }
+}
+
+static void report(uint8_t seq)
+{
+    uint8_t *p = msg + 2;
+    p[0] = state;
+    p[1] = end_reason;
+    p[2] = safe;
+    hemsmc_put_u16(p + 3, code);
+    hemsmc_put_u32(p + 5, n_periods);
+    hemsmc_put_u32(p + 9, n_updates);
+    hemsmc_put_u32(p + 13, n_overruns);
+    hemsmc_put_u32(p + 17, n_skipped);
+    hemsmc_put_u32(p + 21, n_underruns);
+    hemsmc_put_u32(p + 25, n_late);
+    hemsmc_put_u32(p + 29, n_overflow);
+    hemsmc_put_u32(p + 33, n_rows);
+    hemsmc_put_u32(p + 37, n_rows_dropped);
+    hemsmc_put_u32(p + 41, tx_dropped);
+    hemsmc_put_u32(p + 45, n_rejected);
+    hemsmc_put_u32(p + 49, ticks_max);
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    hemsmc_put_u32(p + 53, hemsmc_va_ticks_max());
+#else
+    hemsmc_put_u32(p + 53, 0);
+#endif
+    hemsmc_put_u32(p + 57, interval_min);
+    hemsmc_put_u32(p + 61, interval_max);
+    hemsmc_put_u32(p + 65, period_ticks);
+    hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
+    hemsmc_put_u32(p + 71, periods_wanted);
+    send_frame(HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
+}
+
+int hemsmc_rt_handle(const uint8_t *payload, size_t len)
+{
+    const uint8_t type = payload[0], seq = payload[1];
+    const uint8_t *body = payload + 2;
+    switch (type) {
+    case HEMSMC_MSG_RT_START:
+        start(seq, body, len - 2);
+        break;
+    case HEMSMC_MSG_RT_REF:
+        ref_frame(seq, body, len - 2);
+        break;
+    case HEMSMC_MSG_RT_STOP:
+        if (state != HEMSMC_RT_IDLE)
+            finish(HEMSMC_RT_END_STOP);
+        report_due = 0;
+        report(seq);
+        break;
+    case HEMSMC_MSG_RT_STATUS:
+        report(seq);
+        break;
+    case HEMSMC_MSG_UPDATE:
+    case HEMSMC_MSG_SIM_START:
+    case HEMSMC_MSG_SIM_PERIOD:
+        if (state == HEMSMC_RT_IDLE)
+            return 0;
+        send_error(seq, HEMSMC_ERR_RT_BUSY, type);   /* the DAC is the real-time loop's */
+        break;
+    default:
+        return 0;
+    }
+    last_rx = hemsmc_hal_ticks();
+    return 1;
+}
+
+static void send_rows(void)
+{
+    while (rows_tail != rows_head) {
+        const rt_row *r = &rows[rows_tail % TELEMETRY_ROWS];
+        uint8_t *p = msg + 2;
+        size_t n;
+        hemsmc_put_u32(p, r->row);
+        hemsmc_put_u32(p + 4, r->period);
+        p[8] = r->flags;
+        hemsmc_put_u16(p + 9, r->code);
+        hemsmc_put_u16(p + 11, r->level);
+        hemsmc_put_u32(p + 13, r->ticks);
+        put_real(p + 17, r->eps);
+        put_real(p + 17 + RS, r->ref);
+        put_real(p + 17 + 2 * RS, r->u);
+        put_real(p + 17 + 3 * RS, r->s);
+        put_real(p + 17 + 4 * RS, r->truth);
+        msg[0] = HEMSMC_MSG_RT_ROW;
+        msg[1] = 0;
+        n = hemsmc_frame_encode(msg, ROW_BODY + 2, out);
+        if (hemsmc_hal_uart_tx_free() < n)
+            return;                      /* stays queued: the UART is behind */
+        hemsmc_hal_uart_write(out, n);
+        rows_tail = rows_tail + 1;
+    }
+}
+
+void hemsmc_rt_poll(void)
+{
+    const uint8_t st = state;
+    if (st == HEMSMC_RT_ARMED && (!source ? ring_head - ring_tail >= prefill : 1)) {
+        state = HEMSMC_RT_RUNNING;
+        hemsmc_hal_control_timer_start(rate_hz);
+    }
+    send_rows();
+    if (st != HEMSMC_RT_IDLE && HEMSMC_RT_LINK_LOSS_SAFE && hemsmc_hal_ticks() - last_rx > safe_ticks)
+        finish(HEMSMC_RT_END_LINK);
+    if (report_due && rows_tail == rows_head) {   /* the report follows the last row */
+        report_due = 0;
+        report(0);
+    }
+}
