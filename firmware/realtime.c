@@ -30,6 +30,8 @@
 #define MAX_BATCH_FIT ((HEMSMC_FRAME_MAX - 7) / (2 * RS))
 #define MAX_BATCH (MAX_BATCH_FIT > 255 ? 255 : MAX_BATCH_FIT)
 #define TELEMETRY_ROWS 64   /* rows queued for the link; a full queue drops (the host sees the gap) */
+/* transmit room telemetry leaves free, so that an answer (ack, report, error) always fits */
+#define TX_RESERVE HEMSMC_WIRE_MAX(REPORT_BODY + 2)
 
 #if HEMSMC_REAL_IS_FLOAT
 #define SIN_REAL sinf
@@ -464,7 +466,7 @@ static void send_rows(void)
         msg[0] = HEMSMC_MSG_RT_ROW;
         msg[1] = 0;
         n = hemsmc_frame_encode(msg, ROW_BODY + 2, out);
-        if (hemsmc_hal_uart_tx_free() < n)
+        if (hemsmc_hal_uart_tx_free() < n + TX_RESERVE)
             return;                      /* stays queued: the UART is behind */
         hemsmc_hal_uart_write(out, n);
         rows_tail = rows_tail + 1;

@@ -137,6 +137,21 @@ def cmd_hil(args) -> int:
     return 0
 
 
+def cmd_stream(args) -> int:
+    from .stream.run import StreamUsageError, run_stream
+    mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
+    try:
+        m = run_stream(_load(args), Path(args.out), mode, args.port, args.reference, not args.no_figures)
+    except StreamUsageError as exc:
+        raise UsageError(str(exc)) from None
+    keys = ("periods", "overruns", "reference_underruns", "telemetry_lost", "update_ticks_max",
+            "update_instructions_max", "max_rel_err_settled", "ended_by")
+    print(" ".join(f"{k}={m[k]:.4g}" if isinstance(m[k], float) else f"{k}={m[k]}" for k in keys if k in m))
+    print(f"wrote {Path(args.out) / 'log.csv'}, telemetry.csv, metrics.json" + ("" if args.no_figures else " and figures"))
+    faults = m["overruns"] or m["reference_underruns"] or m["telemetry_lost"] or m["ended_by"] != "done"
+    return 1 if faults else 0
+
+
 FORWARD_COLUMNS = ("t", "E", "eps_mat", "P")
 
 
@@ -322,6 +337,20 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
     _add_faults(p)
     p.set_defaults(func=cmd_hil)
+
+    p = sub.add_parser("stream", help="real-time run: the firmware closes the loop on its own timer, "
+                                      "the host streams the reference and logs the telemetry")
+    _add_config(p)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--reference", choices=("stream", "target"), default=None,
+                   help="stream the reference from here, or generate it on the target from [reference] "
+                        "(default: realtime.reference of the config)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", metavar="URL", help="anything serial.serial_for_url opens")
+    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
+    where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
+    p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
     _add_config(p)

@@ -59,6 +59,7 @@ class HilEngine:
         self.image = None
         self.hello = None
         self._built = None
+        self.qemu_shift = None        # -icount shift under QEMU (None: qemu.DEFAULT_SHIFT)
 
     def prepare(self, cfg: Config) -> None:
         """Build (cached by hash) the image for cfg; nothing to build for a real port."""
@@ -88,12 +89,15 @@ class HilEngine:
             from . import qemu
             if qemu.find_qemu() is None:
                 raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
+            shift = qemu.DEFAULT_SHIFT if self.qemu_shift is None else self.qemu_shift
             with ExitStack() as stack:
                 with phase(f"{self.name}: QEMU {qemu.MACHINE} start"):
-                    q = stack.enter_context(qemu.launch(self.image.binary))
+                    q = stack.enter_context(qemu.launch(self.image.binary, shift))
                     port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
                 stack.callback(port.close)
                 yield port, q.process
+
+    connect = _port   # the started target and its port, for other kinds of session (host/stream)
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
         if scheme != "sampled":

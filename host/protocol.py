@@ -203,3 +203,70 @@ def parse_sim_rows(body: bytes, real_size: int, period: int) -> dict:
     out.update(iterations=iterations, cycle=bool(cycle), cap=bool(cap), residual_kept=residual,
                eps=rows[0::2], eps_mat=rows[1::2])
     return out
+
+
+# --- real-time mode (firmware/realtime.h) -----------------------------------------
+
+RT_START, RT_REF, RT_STOP, RT_STATUS = 0x10, 0x11, 0x12, 0x13
+RT_ACK, RT_ROW, RT_REPORT = 0xA0, 0xA1, 0xA2
+REPLY_TO.update({RT_START: RT_ACK, RT_STOP: RT_REPORT, RT_STATUS: RT_REPORT})
+ERRORS[5] = "a real-time run is on"
+
+RT_SOURCES = {"stream": 0, "target": 1}
+RT_STATUS_TEXT = {0: "ok", 1: "busy (a run is on)", 2: "bad source or period"}
+RT_STATES = {0: "idle", 1: "armed", 2: "running"}
+RT_REASONS = {0: "none", 1: "done", 2: "stopped", 3: "link lost"}
+RT_FLAGS = {"overrun": 0x01, "underrun": 0x02, "safe": 0x04, "sensor_saturated": 0x08,
+            "dac_saturated": 0x10, "skipped": 0x20, "rejected": 0x40}
+
+
+def pack_rt_start(source: str, periods: int, prefill: int, period_us: int = 0) -> bytes:
+    return struct.pack("<BIHI", RT_SOURCES[source], periods, prefill, period_us)
+
+
+def pack_rt_ref(first: int, samples, real_size: int) -> bytes:
+    """samples: (eps_ref, eps_ref_dot) pairs for periods first, first + 1, ..."""
+    r = real_format(real_size)
+    flat = [v for pair in samples for v in pair]
+    return struct.pack(f"<IB{len(flat)}{r}", first, len(samples), *flat)
+
+
+RT_ACK_FORMAT = "<BHBHII"
+
+
+def parse_rt_ack(body: bytes) -> dict:
+    if len(body) != struct.calcsize(RT_ACK_FORMAT):
+        raise ValueError(f"RT_ACK of {len(body)} bytes, expected {struct.calcsize(RT_ACK_FORMAT)}")
+    status, buffer, batch, decimation, rate_hz, tick_hz = struct.unpack(RT_ACK_FORMAT, body)
+    return dict(status=status, buffer=buffer, max_batch=batch, decimation=decimation, rate_hz=rate_hz,
+                tick_hz=tick_hz)
+
+
+def rt_row_format(real_size: int) -> str:
+    return f"<IIBHHI5{real_format(real_size)}"
+
+
+def parse_rt_row(body: bytes, real_size: int) -> dict:
+    fmt = rt_row_format(real_size)
+    if len(body) != struct.calcsize(fmt):
+        raise ValueError(f"RT_ROW of {len(body)} bytes, expected {struct.calcsize(fmt)}")
+    row, period, flags, code, level, ticks, eps, eps_ref, u, s, eps_mat = struct.unpack(fmt, body)
+    return dict(row=row, period=period, flags=flags, code=code, level=level, ticks=ticks, eps=eps,
+                eps_ref=eps_ref, u=u, s=s, eps_mat=eps_mat)
+
+
+RT_REPORT_FIELDS = ("state", "reason", "safe", "code", "periods", "updates", "overruns", "skipped", "underruns",
+                    "late_samples", "overflow_samples", "rows", "rows_dropped", "tx_dropped", "rejected",
+                    "update_ticks_max", "plant_ticks_max", "interval_min", "interval_max", "period_ticks",
+                    "level", "periods_wanted")
+RT_REPORT_FORMAT = "<BBBH" + "I" * 16 + "HI"
+
+
+def parse_rt_report(body: bytes) -> dict:
+    if len(body) != struct.calcsize(RT_REPORT_FORMAT):
+        raise ValueError(f"RT_REPORT of {len(body)} bytes, expected {struct.calcsize(RT_REPORT_FORMAT)}")
+    d = dict(zip(RT_REPORT_FIELDS, struct.unpack(RT_REPORT_FORMAT, body)))
+    d["safe"] = bool(d["safe"])
+    if d["interval_min"] == 0xFFFFFFFF:
+        d["interval_min"] = None
+    return d

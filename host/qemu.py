@@ -25,6 +25,9 @@ QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
 DEFAULT_SHIFT = 0  # -icount shift of sessions: one instruction per ns, 40 instructions a tick
+# -icount shift of real-time runs (host/stream): 8 ns an instruction, 125 million a second (about a
+# 168 MHz Cortex-M4), so a 1 ms control period is 25,000 ticks and 125,000 instructions
+REALTIME_SHIFT = 3
 
 
 @dataclasses.dataclass

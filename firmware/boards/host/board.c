@@ -12,6 +12,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
@@ -141,7 +142,14 @@ static uint32_t va_ticks_max;
 
 void hemsmc_va_reset(void)
 {
+    double eps, eps_mat;
+    int code;
     hemsmc_plant_init(&va, HEMSMC_RT_EPS0);
+    /* the plant computes a code's step map (exponentials) on its first use: do it now for every
+     * code the DAC can be given, not inside the control period (commit = 0: the state stays) */
+    for (code = HEMSMC_CODE_LO; code <= HEMSMC_CODE_HI; ++code)
+        hemsmc_plant_step(&va, (uint16_t)code, 0, &eps, &eps_mat);
+    hemsmc_plant_step(&va, HEMSMC_SAFE_CODE, 0, &eps, &eps_mat);
     va_eps = va.eps;
     va_eps_mat = 0.0;
     va_started = 0;
@@ -186,10 +194,22 @@ static void on_control_timer(int sig)
     errno = saved;
 }
 
+/* While the control timer runs the process asks for a real-time (FIFO) priority, so that a loaded
+ * host does not delay its ticks; where that is not allowed it runs as it is, and late ticks show as
+ * overruns. The main loop sleeps in poll(), so the priority never starves the host. */
+static void realtime_priority(int on)
+{
+    struct sched_param sp;
+    memset(&sp, 0, sizeof sp);
+    sp.sched_priority = on ? sched_get_priority_min(SCHED_FIFO) + 10 : 0;
+    (void)sched_setscheduler(0, on ? SCHED_FIFO : SCHED_OTHER, &sp);
+}
+
 void hemsmc_hal_control_timer_start(uint32_t rate_hz)
 {
     struct sigaction sa;
     struct itimerspec its;
+    realtime_priority(1);
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = on_control_timer;
     sigemptyset(&sa.sa_mask);
@@ -216,6 +236,7 @@ void hemsmc_hal_control_timer_stop(void)
     memset(&its, 0, sizeof its);
     if (control_timer_made)
         timer_settime(control_timer, 0, &its, NULL);
+    realtime_priority(0);
 }
 
 uint32_t hemsmc_hal_strain_read(void)

@@ -6,7 +6,8 @@
  * stays the free-running tick counter. TIMER0's interrupt has the highest priority (0), SysTick's
  * (a period counter) the lowest. Under QEMU -icount shift=S every instruction is 2^S ns of virtual
  * time and both timers count 25 MHz of that time: at 1 kHz the period is 25,000 ticks = 1 ms of
- * the target's (virtual) clock, i.e. 10^6 / 2^S instructions.
+ * the target's (virtual) clock, i.e. 10^6 / 2^S instructions (125,000 at S = 3, the shift of
+ * real-time runs; host/qemu.py).
  *
  * Built with HEMSMC_VIRTUAL_ACTUATOR (for QEMU) the strain sensor is served by the tabulated plant
  * of hemsmc_vplant.c, stepped in the timer interrupt before the control tick; without it this board
@@ -31,6 +32,10 @@
 #define UART_STATE_RX_FULL (1u << 1)
 #define UART_CTRL_TX_EN (1u << 0)
 #define UART_CTRL_RX_EN (1u << 1)
+#define UART_CTRL_RX_IRQ (1u << 3)
+#define UART0_INTCLEAR REG(0x4000400Cu)
+#define UART_INT_RX (1u << 1)
+#define UART0_RX_IRQ 0u
 #define UART_BAUD 115200u /* QEMU ignores it, but the CMSDK UART needs BAUDDIV >= 16 */
 
 #define SYST_CSR REG(0xE000E010u)
@@ -63,11 +68,20 @@ volatile uint32_t hemsmc_board_dac_code;
 #define NVIC_ISER0 REG(0xE000E100u)
 #define NVIC_ICER0 REG(0xE000E180u)
 #define NVIC_ICPR0 REG(0xE000E280u)
+#define NVIC_ISPR0 REG(0xE000E200u)
 #define NVIC_IPR_BYTE(irq) (*(volatile uint8_t *)(0xE000E400u + (irq)))
 #define SCB_SHPR3 REG(0xE000ED20u)   /* bits 31..24: SysTick priority */
 
 void SysTick_Handler(void); /* overrides the weak one in startup.c */
 void TIMER0_Handler(void);
+void UART0RX_Handler(void);
+
+/* While the control timer runs, received bytes are taken by the UART's RX interrupt into this ring:
+ * the control tick may hold the main loop longer than a byte time (87 us at 115200 bit/s) and the
+ * UART holds one byte. Otherwise (lockstep) they are polled. */
+static uint8_t rx_ring[512];
+static volatile uint32_t rx_head, rx_tail;
+static volatile uint8_t control_running;
 
 void SysTick_Handler(void)
 {
@@ -81,15 +95,48 @@ void hemsmc_hal_init(void)
 
     SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu) | (0xFFu << 24);   /* SysTick: lowest priority */
     NVIC_IPR_BYTE(TIMER0_IRQ) = 0;                           /* control timer: highest */
+    NVIC_IPR_BYTE(UART0_RX_IRQ) = 0x80;
     SYST_RVR = SYST_RELOAD;
     SYST_CVR = 0; /* any write clears it: the count starts from the reload value */
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
     hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
 }
 
+/* The CMSDK UART raises its RX interrupt when a byte arrives with the interrupt on; a byte that
+ * came before (and holds the UART full, so no other comes) is pended by hand. */
+static void rx_irq_on(void)
+{
+    UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN | UART_CTRL_RX_IRQ;
+    if (UART0_STATE & UART_STATE_RX_FULL)
+        NVIC_ISPR0 = 1u << UART0_RX_IRQ;
+}
+
+void UART0RX_Handler(void)
+{
+    UART0_INTCLEAR = UART_INT_RX;     /* first: a byte that comes after the loop raises it again */
+    while (UART0_STATE & UART_STATE_RX_FULL) {
+        if (rx_head - rx_tail >= sizeof rx_ring) {
+            /* full: leave the byte in the UART and stop taking more (under QEMU the sender then
+             * waits); the main loop turns the interrupt on again once it has read some */
+            UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
+            break;
+        }
+        rx_ring[rx_head % sizeof rx_ring] = (uint8_t)UART0_DATA;
+        rx_head = rx_head + 1;
+    }
+}
+
 int hemsmc_hal_uart_read(uint8_t *byte)
 {
-    if (!(UART0_STATE & UART_STATE_RX_FULL)) {
+    if (rx_head != rx_tail) {         /* bytes the interrupt took come first */
+        *byte = rx_ring[rx_tail % sizeof rx_ring];
+        rx_tail = rx_tail + 1;
+        if (control_running && rx_head - rx_tail < sizeof rx_ring / 2
+            && !(UART0_CTRL & UART_CTRL_RX_IRQ))
+            rx_irq_on();
+        return 1;
+    }
+    if (control_running || !(UART0_STATE & UART_STATE_RX_FULL)) {
         return 0;
     }
     *byte = (uint8_t)UART0_DATA;
@@ -204,10 +251,16 @@ void hemsmc_hal_control_timer_start(uint32_t rate_hz)
     NVIC_ICPR0 = 1u << TIMER0_IRQ;
     NVIC_ISER0 = 1u << TIMER0_IRQ;
     TIMER0_CTRL = TIMER_CTRL_ENABLE | TIMER_CTRL_IRQ;
+    control_running = 1;
+    NVIC_ISER0 = 1u << UART0_RX_IRQ;
+    rx_irq_on();
 }
 
 void hemsmc_hal_control_timer_stop(void)
 {
+    NVIC_ICER0 = 1u << UART0_RX_IRQ;
+    UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
+    control_running = 0;
     TIMER0_CTRL = 0;
     NVIC_ICER0 = 1u << TIMER0_IRQ;
     TIMER0_INTCLEAR = 1u;

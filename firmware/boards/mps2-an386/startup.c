@@ -28,6 +28,7 @@ void SVC_Handler(void) __attribute__((weak, alias("Default_Handler")));
 void DebugMon_Handler(void) __attribute__((weak, alias("Default_Handler")));
 void PendSV_Handler(void) __attribute__((weak, alias("Default_Handler")));
 void SysTick_Handler(void) __attribute__((weak, alias("Default_Handler")));
+void UART0RX_Handler(void) __attribute__((weak, alias("Default_Handler")));  /* IRQ 0 */
 void TIMER0_Handler(void) __attribute__((weak, alias("Default_Handler")));   /* IRQ 8 */
 
 #define NUM_IRQS 32 /* external interrupts QEMU's mps2-an386 wires to the NVIC */
@@ -47,12 +48,12 @@ const vector_t vector_table[16 + NUM_IRQS] = {
     [15] = {.handler = SysTick_Handler},
     /* Reserved entries stay 0; C99 has no range initialiser, so the IRQs are listed. */
 #define D {.handler = Default_Handler}
-    D, D, D, D, D, D, D, D, {.handler = TIMER0_Handler}, D, D, D, D, D, D, D,
+    {.handler = UART0RX_Handler}, D, D, D, D, D, D, D, {.handler = TIMER0_Handler}, D, D, D, D, D, D, D,
     D, D, D, D, D, D, D, D, D, D, D, D, D, D, D, D,
 #undef D
 };
 
-/* Only TIMER0 (the control timer) is enabled among the external interrupts; a fault parks the core here, where a
+/* Only UART0 RX and TIMER0 (the control timer, in real-time mode) are ever enabled; a fault parks the core here, where a
  * debugger shows it (and a test over the UART gets no answer). */
 void Default_Handler(void)
 {

@@ -1,0 +1,252 @@
+"""One real-time run into a directory (``hemsmc stream``).
+
+The target is started and the session shaken hands with exactly as in ``hil`` (host/hil.py,
+host/session.py). Then START, the reference streamed under flow control (or generated on the
+target), every telemetry row written as it arrives to log.csv (the usual columns, one row per
+logged control period at t = k T) and telemetry.csv (every field of the row), a live progress line,
+STOP, metrics.json and the figures. Ctrl-C or SIGTERM: STOP is sent (the target drives its safe
+code), QEMU or the native process is ended, and what was logged stays on disk with metrics.json
+marked interrupted.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import signal
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from hemsmc.codegen.config import Config, dac_field
+from hemsmc.codegen.simulate import LOG_COLUMNS
+
+from .. import protocol as P
+from ..hil import HilEngine
+from ..log import LogWriter, compute_metrics, read_log, write_metrics
+from ..session import Link, LinkError, TargetLost, explain_failure, handshake
+from .session import StreamSession
+
+TELEMETRY_COLUMNS = ("row", "period", "t", "flags", "code", "level", "update_ticks", "eps", "eps_ref", "u",
+                     "s", "eps_mat_plant")
+KEEPALIVE_S = 0.1
+ROW_WIRE_BYTES = 60          # an RT_ROW frame of a float build on the wire, delimiters included (double: 80)
+
+
+class StreamUsageError(ValueError):
+    """A run that cannot work with this config or link: one line, exit status 2."""
+
+
+def control_period(cfg: Config) -> tuple[float, int]:
+    """(T in s, control timer rate in Hz); the timer needs a whole number of Hz."""
+    T = cfg.simulation.h * cfg.simulation.control_period
+    rate = round(1.0 / T)
+    if rate < 1 or abs(rate * T - 1.0) > 1e-9:
+        raise StreamUsageError(f"simulation.control_period = {cfg.simulation.control_period}: the control period "
+                               f"control_period x h = {T:g} s must be 1/n s for a whole number n of Hz "
+                               f"(the control timer's rate)")
+    return T, rate
+
+
+def check_link_budget(cfg: Config, rate_hz: int) -> None:
+    """On a real port the telemetry must fit the baud rate (10 bits a byte)."""
+    row = ROW_WIRE_BYTES if cfg.firmware.real == "float" else ROW_WIRE_BYTES + 20
+    need = 10 * row * rate_hz / cfg.realtime.decimation
+    if need > cfg.link.baud:
+        lowest = math.ceil(10 * row * rate_hz / cfg.link.baud)
+        raise StreamUsageError(f"realtime.decimation = {cfg.realtime.decimation}: {rate_hz} Hz of telemetry "
+                               f"needs {need:.0f} bit/s, link.baud is {cfg.link.baud}; allowed: >= {lowest} "
+                               f"(or a faster link.baud)")
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM ends the run like Ctrl-C does (STOP first)."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:                    # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _Logs:
+    """log.csv and telemetry.csv, one row each per telemetry row, flushed as written."""
+
+    def __init__(self, out: Path, cfg: Config, period_s: float):
+        self.cfg, self.T = cfg, period_s
+        self.log = LogWriter(out / "log.csv")
+        self._tel = open(out / "telemetry.csv", "w", newline="", buffering=1)
+        self.tel = csv.writer(self._tel)
+        self.tel.writerow(TELEMETRY_COLUMNS)
+        self.ticks = []
+
+    def write(self, r: dict) -> None:
+        t = r["period"] * self.T
+        self.log.write(dict(t=t, eps_ref=r["eps_ref"], eps=r["eps"], E=float(dac_field(self.cfg, r["code"])),
+                            dac_code=r["code"], u=r["u"], inv_err=r["eps_mat"] - r["u"], s=r["s"]))
+        self.tel.writerow([r["row"], r["period"], repr(t), r["flags"], r["code"], r["level"], r["ticks"],
+                           *(repr(float(r[k])) for k in ("eps", "eps_ref", "u", "s", "eps_mat"))])
+        if not r["flags"] & P.RT_FLAGS["skipped"]:
+            self.ticks.append(r["ticks"])
+
+    def close(self) -> None:
+        self.log.close()
+        self._tel.close()
+
+
+def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, reference: str | None = None,
+               figures: bool = True, cache: Path | None = None, periods: int | None = None,
+               period_us: int = 0, wrap=None, starve_after: int | None = None, progress: bool = True) -> dict:
+    """A real-time run of cfg on the target of `mode` ('port', 'qemu', 'native-pty'); returns the metrics.
+
+    `periods` (default: the config's run, simulation.steps / control_period), `period_us` (default 0:
+    the config's period; shorter ones make overruns), `wrap` (a port wrapper: fault injection) and
+    `starve_after` (stop streaming after that many samples: underruns) serve tests and bring-up."""
+    reference = reference or cfg.realtime.reference
+    if reference not in P.RT_SOURCES:
+        raise StreamUsageError(f"--reference {reference}: must be 'stream' or 'target'")
+    T, rate = control_period(cfg)
+    if period_us:
+        T, rate = period_us * 1e-6, round(1e6 / period_us)
+    if mode == "port":
+        check_link_budget(cfg, rate)
+    periods = periods or cfg.simulation.steps // cfg.simulation.control_period
+    engine = HilEngine(mode, port, cache)
+    from .. import qemu
+    engine.qemu_shift = qemu.REALTIME_SHIFT
+    engine.prepare(cfg)
+    out_dir = Path(out_dir)
+    logs = None
+    interrupted = False
+    wall0 = time.perf_counter()
+    with _sigterm_as_interrupt(), engine.connect(cfg) as (raw_port, proc):
+        link = Link(wrap(raw_port) if wrap else raw_port, cfg.link.timeout, cfg.link.retries)
+        try:
+            hello = handshake(link, cfg)
+            early = []                                      # rows that come with the START answer
+
+            def on_row(r):
+                if logs is None:
+                    early.append(r)
+                else:
+                    logs.write(r)
+            sess = StreamSession(link, cfg, hello.real_size, on_row, T)
+            ack = sess.start(reference, periods, period_us)
+            out_dir.mkdir(parents=True, exist_ok=True)      # only a run the target accepted writes
+            logs = _Logs(out_dir, cfg, T)
+            for r in early:
+                logs.write(r)
+            bar = _progress(periods, progress)
+            try:
+                _loop(sess, reference, periods, starve_after, bar)
+            except KeyboardInterrupt:
+                interrupted = True
+            finally:
+                bar.close()
+            report = _final_report(sess, interrupted)
+        except LinkError as exc:
+            raise explain_failure(exc, proc) from exc
+        finally:
+            if logs is not None:
+                logs.close()
+            engine.link_stats = link.stats.summary()
+    metrics = _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods,
+                       time.perf_counter() - wall0, interrupted, logs.ticks)
+    write_metrics(out_dir / "metrics.json", metrics)
+    if interrupted:
+        raise KeyboardInterrupt
+    if figures and metrics["rows_logged"]:
+        from ..plots import plot_run
+        plot_run(out_dir)
+    return metrics
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+    return tqdm(total=total, unit="period", desc="stream", file=sys.stderr,
+                disable=not (enabled and sys.stderr.isatty()), dynamic_ncols=True)
+
+
+def _loop(sess: StreamSession, reference: str, periods: int, starve_after: int | None, bar) -> None:
+    st = sess.state
+    next_keepalive = time.perf_counter() + KEEPALIVE_S
+    if reference == "stream":
+        sess.feed(periods, starve_after)              # the prefill: the target starts once it is there
+    silence = sess.link.timeout * (sess.link.retries + 1)
+    while not st.ended:
+        sess.pump(0.005)
+        if time.perf_counter() - st.last_rx > silence:
+            raise TargetLost(f"no frame from the target for {silence:g} s (link.timeout x (link.retries + 1))")
+        if reference == "stream":
+            sess.feed(periods, starve_after)
+        now = time.perf_counter()
+        if now >= next_keepalive:
+            sess.status()
+            next_keepalive = now + KEEPALIVE_S
+        done = st.last_period + 1
+        if done > bar.n:
+            lost = st.max_row + 1 - len(st.rows_seen)
+            rep = st.report or {}
+            bar.set_postfix(level=rep.get("level", "-"), overruns=rep.get("overruns", 0),
+                            underruns=rep.get("underruns", 0), lost=lost, refresh=False)
+            bar.update(done - bar.n)
+
+
+def _final_report(sess: StreamSession, interrupted: bool) -> dict:
+    """STOP (the target drives its safe code) and its report; after an interrupt a short one."""
+    if interrupted:
+        try:
+            return sess.stop(timeout=0.5, retries=1)
+        except LinkError:
+            return dict(sess.state.report or {}, stop_unanswered=True)
+    report = sess.stop()
+    # rows still in flight come before the report on the link; read what else is there
+    sess.pump(0.05)
+    return report
+
+
+def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, wall, interrupted, ticks) -> dict:
+    st = sess.state
+    made = report.get("rows", st.max_row + 1)
+    lost = sorted(set(range(made)) - st.rows_seen)
+    log = read_log(out_dir / "log.csv")
+    ok = np.isfinite(log["eps_ref"]) & np.isfinite(log["u"]) & np.isfinite(log["inv_err"])
+    m = {}
+    if ok.any():
+        m = compute_metrics(cfg, {c: log[c][ok] for c in LOG_COLUMNS}, None, wall, f"stream-{mode}", "sampled")
+    m.update(engine=f"stream-{mode}", scheme="sampled", reference=reference, interrupted=interrupted,
+             ended_by=P.RT_REASONS.get(report.get("reason"), "unknown") if not interrupted else "interrupted",
+             periods_wanted=periods, periods=report.get("periods"), updates=report.get("updates"),
+             overruns=report.get("overruns"), skipped_periods=report.get("skipped"),
+             reference_underruns=report.get("underruns"), late_samples=report.get("late_samples"),
+             overflow_samples=report.get("overflow_samples"), rejected=report.get("rejected"),
+             telemetry_rows=made, rows_logged=len(st.rows_seen), telemetry_lost=len(lost), lost_rows=lost,
+             rows_dropped_on_target=report.get("rows_dropped"), frames_dropped_on_target=report.get("tx_dropped"),
+             safe_at_end=report.get("safe"), dac_code_at_end=report.get("code"),
+             update_ticks_max=report.get("update_ticks_max"), plant_ticks_max=report.get("plant_ticks_max"),
+             tick_hz=ack["tick_hz"], rate_hz=ack["rate_hz"], period_ticks=report.get("period_ticks"),
+             tick_interval_min=report.get("interval_min"), tick_interval_max=report.get("interval_max"),
+             decimation=ack["decimation"], buffer=ack["buffer"], samples_sent=st.sent, wall_s=wall,
+             control_updates=report.get("updates"), link=engine.link_stats)
+    if report.get("stop_unanswered"):
+        m["stop_unanswered"] = True
+    if ticks:
+        m["update_ticks_mean"] = float(np.mean(ticks))
+    if mode == "qemu" and report.get("update_ticks_max") is not None:
+        from .. import qemu
+        shift = qemu.REALTIME_SHIFT
+        m.update(icount_shift=shift,
+                 update_instructions_max=qemu.instructions_from_ticks(report["update_ticks_max"], shift),
+                 plant_instructions_max=qemu.instructions_from_ticks(report["plant_ticks_max"], shift),
+                 period_instructions=qemu.instructions_from_ticks(report["period_ticks"], shift))
+    elif ack["tick_hz"]:
+        m["update_us_max"] = report.get("update_ticks_max", 0) * 1e6 / ack["tick_hz"]
+    return m
