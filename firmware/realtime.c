@@ -448,7 +448,8 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
 
 static void send_rows(void)
 {
-    while (rows_tail != rows_head) {
+    /* room first (the largest a row can take), so a busy UART costs no encoding */
+    while (rows_tail != rows_head && hemsmc_hal_uart_tx_free() >= HEMSMC_WIRE_MAX(ROW_BODY + 2) + TX_RESERVE) {
         const rt_row *r = &rows[rows_tail % TELEMETRY_ROWS];
         uint8_t *p = msg + 2;
         size_t n;
@@ -466,8 +467,6 @@ static void send_rows(void)
         msg[0] = HEMSMC_MSG_RT_ROW;
         msg[1] = 0;
         n = hemsmc_frame_encode(msg, ROW_BODY + 2, out);
-        if (hemsmc_hal_uart_tx_free() < n + TX_RESERVE)
-            return;                      /* stays queued: the UART is behind */
         hemsmc_hal_uart_write(out, n);
         rows_tail = rows_tail + 1;
     }

@@ -65,6 +65,15 @@ volatile uint32_t hemsmc_board_dac_code;
 #define TIMER_CTRL_ENABLE (1u << 0)
 #define TIMER_CTRL_IRQ (1u << 3)
 #define TIMER0_IRQ 8u
+#define TIMER1_CTRL REG(0x40001000u)
+#define TIMER1_RELOAD REG(0x40001008u)
+#define TIMER1_VALUE REG(0x40001004u)
+/* TIMER1 runs without an interrupt at 200 kHz in real-time mode, for QEMU only: its single-threaded
+ * -icount emulation lets the host's bytes into the UART (one at a time) only when the CPU leaves its
+ * run loop, which it does at timer deadlines. Measured: with the 1 kHz control timer alone about 13
+ * bytes get in per period, with TIMER1 at 20 kHz the same, at 200 kHz about 50; the reference
+ * stream needs 9. (On hardware the UART receives at its baud rate and the RX interrupt takes them.) */
+#define IO_TIMER_RELOAD (CPU_HZ / 200000u - 1u)
 #define NVIC_ISER0 REG(0xE000E100u)
 #define NVIC_ICER0 REG(0xE000E180u)
 #define NVIC_ICPR0 REG(0xE000E280u)
@@ -252,6 +261,10 @@ void hemsmc_hal_control_timer_start(uint32_t rate_hz)
     NVIC_ISER0 = 1u << TIMER0_IRQ;
     TIMER0_CTRL = TIMER_CTRL_ENABLE | TIMER_CTRL_IRQ;
     control_running = 1;
+    TIMER1_CTRL = 0;
+    TIMER1_RELOAD = IO_TIMER_RELOAD;
+    TIMER1_VALUE = IO_TIMER_RELOAD;
+    TIMER1_CTRL = TIMER_CTRL_ENABLE;
     NVIC_ISER0 = 1u << UART0_RX_IRQ;
     rx_irq_on();
 }
@@ -261,6 +274,7 @@ void hemsmc_hal_control_timer_stop(void)
     NVIC_ICER0 = 1u << UART0_RX_IRQ;
     UART0_CTRL = UART_CTRL_TX_EN | UART_CTRL_RX_EN;
     control_running = 0;
+    TIMER1_CTRL = 0;
     TIMER0_CTRL = 0;
     NVIC_ICER0 = 1u << TIMER0_IRQ;
     TIMER0_INTCLEAR = 1u;
