@@ -70,9 +70,8 @@ volatile uint32_t hemsmc_board_dac_code;
 #define TIMER1_VALUE REG(0x40001004u)
 /* TIMER1 runs without an interrupt at 200 kHz in real-time mode, for QEMU only: its single-threaded
  * -icount emulation lets the host's bytes into the UART (one at a time) only when the CPU leaves its
- * run loop, which it does at timer deadlines. Measured: with the 1 kHz control timer alone about 13
- * bytes get in per period, with TIMER1 at 20 kHz the same, at 200 kHz about 50; the reference
- * stream needs 9. (On hardware the UART receives at its baud rate and the RX interrupt takes them.) */
+ * run loop, which it does at timer deadlines. Measured under load: with TIMER1 at 20 kHz about 13
+ * bytes got in per 1 ms period, at 200 kHz about 50; the reference stream needs 9. (On hardware the UART receives at its baud rate and the RX interrupt takes them.) */
 #define IO_TIMER_RELOAD (CPU_HZ / 200000u - 1u)
 #define NVIC_ISER0 REG(0xE000E100u)
 #define NVIC_ICER0 REG(0xE000E180u)
