@@ -405,6 +405,10 @@ def _realtime_checks(cfg: Config) -> None:
         raise ConfigError(f"sensor.gain = {s.gain!r}: the sensor range [{s.offset:g}, {top:g}] (sensor.offset "
                           f"+ gain * (2^adc_bits - 1)) must hold the reference [{r.offset - r.amplitude:g}, "
                           f"{r.offset + r.amplitude:g}]")
+    rt = cfg.realtime
+    if rt.buffer < 2 * rt.decimation:
+        raise ConfigError(f"realtime.buffer = {rt.buffer}: must be >= 2 x realtime.decimation ({2 * rt.decimation}): "
+                          f"the host refills the buffer from the telemetry, one row every decimation periods")
 
 
 def dac_field(cfg: Config, code):

@@ -59,7 +59,8 @@
 #define HEMSMC_ERR_RT_BUSY 5        /* ERROR code: a lockstep message while a real-time run is on */
 
 /* RT_ROW flags */
-#define HEMSMC_RT_F_OVERRUN 0x01    /* the update ran into the next period (or this period was skipped for it) */
+#define HEMSMC_RT_F_OVERRUN 0x01    /* the update ran into the next period, or this period was skipped for
+                                     * it, or the tick came over a period late */
 #define HEMSMC_RT_F_UNDERRUN 0x02   /* no reference sample for this period */
 #define HEMSMC_RT_F_SAFE 0x04       /* the DAC holds the safe code */
 #define HEMSMC_RT_F_SENSOR_SAT 0x08 /* the strain read is at an end of the ADC range */

@@ -11,7 +11,9 @@
  * is skipped, so the loop does not catch up late; it runs again at the next period, on the grid.
  * Ticks that merged while the interrupt was busy for more than a whole period are found from the
  * clock and counted as skipped periods. A skipped or underrun period steps the inverse model with
- * the code the DAC holds, so the model stays in step with the actuator. */
+ * the code the DAC holds, so the model stays in step with the actuator, and the law's one-period
+ * memory (the last sample it would compare with) is dropped: its next update starts afresh, with the
+ * integral and the disturbance estimate kept. */
 #include <math.h>
 #include <string.h>
 
@@ -26,10 +28,11 @@
 
 #define RS ((size_t)sizeof(hemsmc_real))
 #define ROW_BODY (17 + 5 * RS)
-#define REPORT_BODY 75
+#define REPORT_BODY 79
 #define MAX_BATCH_FIT ((HEMSMC_FRAME_MAX - 7) / (2 * RS))
 #define MAX_BATCH (MAX_BATCH_FIT > 255 ? 255 : MAX_BATCH_FIT)
 #define TELEMETRY_ROWS 64   /* rows queued for the link; a full queue drops (the host sees the gap) */
+#define MAX_CATCH_UP 16      /* merged periods the inverse model is stepped through (bounded time) */
 /* transmit room telemetry leaves free, so that an answer (ack, report, error) always fits */
 #define TX_RESERVE HEMSMC_WIRE_MAX(REPORT_BODY + 2)
 
@@ -75,7 +78,8 @@ static rt_row pending;
 
 /* counters of the run */
 static volatile uint32_t n_periods, n_updates, n_overruns, n_skipped, n_underruns, n_late, n_overflow,
-    n_rows, n_rows_dropped, n_rejected, ticks_max, interval_min, interval_max;
+    n_rows, n_rows_dropped, n_rejected, ticks_max, interval_min, interval_max, n_late_ticks;
+static uint8_t overran;   /* the last update ran into the next period */
 static uint32_t tx_dropped;
 
 static uint8_t out[HEMSMC_WIRE_MAX(REPORT_BODY + 2)];
@@ -221,13 +225,22 @@ void hemsmc_control_tick(void)
         late = t - (t0 + k * period_ticks);
         if ((int32_t)late >= (int32_t)period_ticks) {   /* ticks merged while we were busy */
             const uint32_t extra = late / period_ticks;
+            uint32_t i;
+            for (i = 0; i < extra && i < MAX_CATCH_UP; ++i)   /* the actuator held the code */
+                hemsmc_advance(&ws, code);
+            /* periods k .. k + extra - 1 had no tick; those before the end are counted */
+            n_skipped += periods_wanted && k + extra > periods_wanted ? (k < periods_wanted ? periods_wanted - k : 0)
+                                                                    : extra;
             k += extra;
-            n_skipped += extra;
-            n_overruns++;
+            if (!overran)
+                n_late_ticks++;        /* not the update's doing: the tick itself came late */
+            flags |= HEMSMC_RT_F_OVERRUN;
+            ws.started = 0;
         }
     }
     publish_pending(1);
     if (periods_wanted && k >= periods_wanted) {
+        n_periods = periods_wanted;
         finish(HEMSMC_RT_END_DONE);
         return;
     }
@@ -245,6 +258,7 @@ void hemsmc_control_tick(void)
         flags |= HEMSMC_RT_F_SKIPPED | HEMSMC_RT_F_OVERRUN;
         (void)reference(k, &ref, &ref_dot);      /* this period's sample is spent */
         hemsmc_advance(&ws, code);
+        ws.started = 0;
     } else if (!reference(k, &ref, &ref_dot)) {
         n_underruns++;
         flags |= HEMSMC_RT_F_UNDERRUN;
@@ -254,6 +268,7 @@ void hemsmc_control_tick(void)
         }
         hemsmc_hal_dac_write(code);
         hemsmc_advance(&ws, code);
+        ws.started = 0;
     } else {
         hemsmc_input in;
         in.eps = eps;
@@ -269,16 +284,19 @@ void hemsmc_control_tick(void)
             code = HEMSMC_SAFE_CODE;
             safe = 1;
             hemsmc_advance(&ws, code);
+            ws.started = 0;
         }
         hemsmc_hal_dac_write(code);
     }
     t1 = hemsmc_hal_ticks();
     if (!(flags & HEMSMC_RT_F_SKIPPED) && t1 - t > ticks_max)
         ticks_max = t1 - t;
+    overran = 0;
     if (t1 - (t0 + k * period_ticks) > period_ticks) {   /* still running at the next tick */
         n_overruns++;
         flags |= HEMSMC_RT_F_OVERRUN;
         skip = 1;
+        overran = 1;
     }
     if (safe)
         flags |= HEMSMC_RT_F_SAFE;
@@ -347,7 +365,8 @@ static void start(uint8_t seq, const uint8_t *body, size_t len)
     phase = 0;
     phase_k = 0;
     n_periods = n_updates = n_overruns = n_skipped = n_underruns = n_late = n_overflow = 0;
-    n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = 0;
+    n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = n_late_ticks = 0;
+    overran = 0;
     interval_min = 0xFFFFFFFFu;
     tx_dropped = 0;
     end_reason = HEMSMC_RT_END_NONE;
@@ -409,6 +428,7 @@ static void report(uint8_t seq)
     hemsmc_put_u32(p + 65, period_ticks);
     hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
     hemsmc_put_u32(p + 71, periods_wanted);
+    hemsmc_put_u32(p + 75, n_late_ticks);
     send_frame(HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
 }
 

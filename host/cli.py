@@ -141,7 +141,8 @@ def cmd_stream(args) -> int:
     from .stream.run import StreamUsageError, run_stream
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
     try:
-        m = run_stream(_load(args), Path(args.out), mode, args.port, args.reference, not args.no_figures)
+        m = run_stream(_load(args), Path(args.out), mode, args.port, args.reference, not args.no_figures,
+                       periods=args.periods)
     except StreamUsageError as exc:
         raise UsageError(str(exc)) from None
     keys = ("periods", "overruns", "reference_underruns", "telemetry_lost", "update_ticks_max",
@@ -346,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", choices=("stream", "target"), default=None,
                    help="stream the reference from here, or generate it on the target from [reference] "
                         "(default: realtime.reference of the config)")
+    p.add_argument("--periods", type=int, default=None,
+                   help="control periods to run (default: the config's run, simulation.steps / control_period)")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", metavar="URL", help="anything serial.serial_for_url opens")
     where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")

@@ -258,8 +258,8 @@ def parse_rt_row(body: bytes, real_size: int) -> dict:
 RT_REPORT_FIELDS = ("state", "reason", "safe", "code", "periods", "updates", "overruns", "skipped", "underruns",
                     "late_samples", "overflow_samples", "rows", "rows_dropped", "tx_dropped", "rejected",
                     "update_ticks_max", "plant_ticks_max", "interval_min", "interval_max", "period_ticks",
-                    "level", "periods_wanted")
-RT_REPORT_FORMAT = "<BBBH" + "I" * 16 + "HI"
+                    "level", "periods_wanted", "late_ticks")
+RT_REPORT_FORMAT = "<BBBH" + "I" * 16 + "HII"
 
 
 def parse_rt_report(body: bytes) -> dict:

@@ -24,8 +24,8 @@ SAMPLED2 = ROOT / "configs" / "sampled_case2.toml"
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")
+def cache(build_cache):
+    return build_cache
 
 
 def _rows(engine, cfg):

@@ -27,7 +27,7 @@ from .. import protocol as P
 from ..hil import HilEngine
 from ..log import LogWriter, compute_metrics, read_log, write_metrics
 from ..session import Link, LinkError, TargetLost, explain_failure, handshake
-from .session import StreamSession
+from .session import StreamError, StreamSession
 
 TELEMETRY_COLUMNS = ("row", "period", "t", "flags", "code", "level", "update_ticks", "eps", "eps_ref", "u",
                      "s", "eps_mat_plant")
@@ -118,6 +118,8 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
         T, rate = period_us * 1e-6, round(1e6 / period_us)
     if mode == "port":
         check_link_budget(cfg, rate)
+    if periods is not None and not 1 <= periods <= 0xFFFFFFFF:
+        raise StreamUsageError(f"--periods {periods}: must be >= 1")
     periods = periods or cfg.simulation.steps // cfg.simulation.control_period
     engine = HilEngine(mode, port, cache)
     from .. import qemu
@@ -139,7 +141,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
                 else:
                     logs.write(r)
             sess = StreamSession(link, cfg, hello.real_size, on_row, T)
-            ack = sess.start(reference, periods, period_us)
+            ack = sess.start(reference, periods, period_us, starve_after)
             out_dir.mkdir(parents=True, exist_ok=True)      # only a run the target accepted writes
             logs = _Logs(out_dir, cfg, T)
             for r in early:
@@ -183,11 +185,14 @@ def _loop(sess: StreamSession, reference: str, periods: int, starve_after: int |
     silence = sess.link.timeout * (sess.link.retries + 1)
     while not st.ended:
         sess.pump(0.005)
-        if time.perf_counter() - st.last_rx > silence:
+        now = time.perf_counter()
+        if now - st.last_rx > silence:
             raise TargetLost(f"no frame from the target for {silence:g} s (link.timeout x (link.retries + 1))")
+        if now - st.last_row > silence and st.rows_received == 0:
+            state = P.RT_STATES.get((st.report or {}).get("state"), "unknown")
+            raise StreamError(f"no telemetry {silence:g} s after RT_START (target {state})")
         if reference == "stream":
             sess.feed(periods, starve_after)
-        now = time.perf_counter()
         if now >= next_keepalive:
             sess.status()
             next_keepalive = now + KEEPALIVE_S
@@ -226,6 +231,7 @@ def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, 
              ended_by=P.RT_REASONS.get(report.get("reason"), "unknown") if not interrupted else "interrupted",
              periods_wanted=periods, periods=report.get("periods"), updates=report.get("updates"),
              overruns=report.get("overruns"), skipped_periods=report.get("skipped"),
+             late_ticks=report.get("late_ticks"),
              reference_underruns=report.get("underruns"), late_samples=report.get("late_samples"),
              overflow_samples=report.get("overflow_samples"), rejected=report.get("rejected"),
              telemetry_rows=made, rows_logged=len(st.rows_seen), telemetry_lost=len(lost), lost_rows=lost,

@@ -37,6 +37,7 @@ class StreamState:
     safe_reports: int = 0
     errors: list = field(default_factory=list)
     last_rx: float = field(default_factory=time.perf_counter)   # when a frame last came
+    last_row: float = field(default_factory=time.perf_counter)  # when a telemetry row last came
 
 
 class StreamSession:
@@ -75,6 +76,7 @@ class StreamSession:
         if msg_type == P.RT_ROW:
             row = P.parse_rt_row(body, self.real_size)
             st.rows_received += 1
+            st.last_row = time.perf_counter()
             st.rows_seen.add(row["row"])
             st.max_row = max(st.max_row, row["row"])
             st.last_period = max(st.last_period, row["period"])
@@ -129,8 +131,11 @@ class StreamSession:
         raise TargetLost(f"no answer to message 0x{msg_type:02x} after {retries + 1} tries of {timeout:g} s "
                          f"(link.timeout, link.retries)")
 
-    def start(self, source: str, periods: int, period_us: int = 0) -> dict:
-        prefill = min(self.cfg.realtime.buffer, periods) if source == "stream" else 0
+    def start(self, source: str, periods: int, period_us: int = 0, until: int | None = None) -> dict:
+        """RT_START; a streamed run starts on the target once the first buffer-full (or the whole run,
+        or all that will be sent: `until`) is there."""
+        prefill = min(self.cfg.realtime.buffer, periods, periods if until is None else until) \
+            if source == "stream" else 0
         ack = P.parse_rt_ack(self.request(P.RT_START, P.pack_rt_start(source, periods, prefill, period_us)))
         if ack["status"] != 0:
             raise StreamError(f"target refused RT_START: {P.RT_STATUS_TEXT.get(ack['status'], ack['status'])}")

@@ -7,7 +7,7 @@
  * period on its own grid (no drift), and the handler interrupts the main loop as a timer interrupt
  * does on an MCU (the signal is blocked while its handler runs, so a tick never nests). Strain
  * sensor: the virtual actuator, the converged plant of hemsmc_plant.c, stepped in the handler one
- * control period (control_period substeps) with the code the DAC holds, before the tick. */
+ * control period (control_period substeps) with the code the DAC holds, after the tick. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
 #include <fcntl.h>
@@ -137,7 +137,6 @@ static int control_timer_made;
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
 static hemsmc_plant va;
 static double va_eps, va_eps_mat;
-static int va_started;
 static uint32_t va_ticks_max;
 
 void hemsmc_va_reset(void)
@@ -152,7 +151,6 @@ void hemsmc_va_reset(void)
     hemsmc_plant_step(&va, HEMSMC_SAFE_CODE, 0, &eps, &eps_mat);
     va_eps = va.eps;
     va_eps_mat = 0.0;
-    va_started = 0;
     va_ticks_max = 0;
 }
 
@@ -166,15 +164,11 @@ uint32_t hemsmc_va_ticks_max(void)
     return va_ticks_max;
 }
 
-/* `periods` control periods of the plant at the code the DAC holds (none before the first tick) */
+/* `periods` control periods of the plant at the code the DAC holds */
 static void va_step(int periods)
 {
     const uint32_t t = hemsmc_hal_ticks();
     int p, k;
-    if (!va_started) {
-        va_started = 1;
-        return;
-    }
     for (p = 0; p < periods; ++p)
         for (k = 0; k < HEMSMC_CONTROL_PERIOD; ++k)
             hemsmc_plant_step(&va, (uint16_t)dac_code, 1, &va_eps, &va_eps_mat);
@@ -183,14 +177,24 @@ static void va_step(int periods)
 }
 #endif
 
+/* The tick first (its timing is the timer's), then the plant over the period that begins, at the
+ * code just written; expirations that merged while the process was not running are periods the
+ * plant spent at the old code, stepped before the tick. */
 static void on_control_timer(int sig)
 {
     const int saved = errno;
     (void)sig;
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
-    va_step(1 + timer_getoverrun(control_timer));   /* expirations merged while a tick ran */
+    {
+        const int merged = timer_getoverrun(control_timer);
+        if (merged > 0)
+            va_step(merged);
+    }
 #endif
     hemsmc_control_tick();
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    va_step(1);
+#endif
     errno = saved;
 }
 

@@ -10,7 +10,8 @@
  * real-time runs; host/qemu.py).
  *
  * Built with HEMSMC_VIRTUAL_ACTUATOR (for QEMU) the strain sensor is served by the tabulated plant
- * of hemsmc_vplant.c, stepped in the timer interrupt before the control tick; without it this board
+ * of hemsmc_vplant.c, stepped in the timer interrupt after the control tick (over the period that
+ * begins, at the code just written; the next tick reads its end); without it this board
  * has no sensor and reads 0 counts. */
 #include "hal.h"
 #include "txq.h"
@@ -205,13 +206,11 @@ void hemsmc_hal_dac_write(uint32_t code)
 
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
 static hemsmc_vplant va;
-static uint8_t va_started;
 static uint32_t va_ticks_max;
 
 void hemsmc_va_reset(void)
 {
     hemsmc_vplant_init(&va);
-    va_started = 0;
     va_ticks_max = 0;
 }
 
@@ -225,15 +224,11 @@ uint32_t hemsmc_va_ticks_max(void)
     return va_ticks_max;
 }
 
-/* one control period of the plant at the code the DAC holds (none before the first tick) */
+/* the coming control period of the plant, at the code the tick has just written */
 static void va_step(void)
 {
     const uint32_t t = hemsmc_hal_ticks();
     uint32_t dt;
-    if (!va_started) {
-        va_started = 1;
-        return;
-    }
     hemsmc_vplant_period(&va, (uint16_t)hemsmc_board_dac_code);
     dt = hemsmc_hal_ticks() - t;
     if (dt > va_ticks_max)
@@ -244,10 +239,10 @@ static void va_step(void)
 void TIMER0_Handler(void)
 {
     TIMER0_INTCLEAR = 1u;
-#ifdef HEMSMC_VIRTUAL_ACTUATOR
-    va_step();
-#endif
     hemsmc_control_tick();
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+    va_step();     /* after the tick: its timing is the timer's, the plant's cost comes after */
+#endif
 }
 
 void hemsmc_hal_control_timer_start(uint32_t rate_hz)

@@ -1,0 +1,296 @@
+"""Real-time runs (hemsmc stream): the firmware closes the loop on its own timer, on QEMU's Cortex-M4F
+and on the host build; the reference streamed under flow control or generated on the target."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hemsmc.codegen import vplant
+from hemsmc.codegen.config import ConfigError
+from hemsmc.host import protocol as P
+from hemsmc.host.engines import NativeEngine
+from hemsmc.host.log import read_log
+from hemsmc.host.run import run_to_dir
+from hemsmc.host.stream.run import StreamUsageError, run_stream
+from helpers import ROOT, load
+from tools import require_tool
+
+SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
+# a variant: a 24-bit sensor (quantisation 6e-11, far below anything the loop resolves), and a run
+# that ends itself when the host falls silent for 0.2 s
+VARIANT = ("sensor.adc_bits=24", "sensor.gain=6.25e-11", 'realtime.link_loss="safe"', "link.safe_timeout=0.2")
+FLAG = P.RT_FLAGS
+
+
+def _tools(mode):
+    require_tool("cc")
+    if mode == "qemu":
+        require_tool("arm-none-eabi-gcc")
+        require_tool("qemu-system-arm")
+
+
+def _stream(mode, cfg, out, cache, attempts=1, **kw):
+    """A run; on the host build, tried again (at most `attempts` times) when the firmware itself saw
+    the host stall it: a tick over a period late with no update running before it (late_ticks) is the
+    OS not running the process, not the controller being late. QEMU's clock is virtual: no stalls."""
+    for attempt in range(attempts):
+        m = run_stream(cfg, out, mode, cache=cache, figures=False, progress=False, **kw)
+        if mode == "qemu" or not m["late_ticks"]:
+            break
+    return m
+
+
+@pytest.fixture(scope="module")
+def lockstep(build_cache, tmp_path_factory):
+    """The lockstep reference of case 1: the native closed loop (the same trajectory as hil --qemu and
+    hil --native-pty, tests/test_hil.py)."""
+    require_tool("cc")
+    out = tmp_path_factory.mktemp("lockstep")
+    return run_to_dir(load(SAMPLED1), NativeEngine(build_cache), out, "sampled", figures=False)
+
+
+@pytest.fixture(scope="module")
+def m4_plant():
+    """The tables of the M4's virtual actuator (codegen/vplant.py) for case 1."""
+    return vplant.build_vplant_tables(load(SAMPLED1))
+
+
+@pytest.fixture(scope="module")
+def m4_lockstep(m4_plant, build_cache):
+    require_tool("cc")
+    return _lockstep_on(m4_plant, load(SAMPLED1), build_cache)
+
+
+def _lockstep_on(tables, cfg, cache) -> float:
+    """Lockstep (hil's session, the firmware's float core on the host build) with the M4's plant, read
+    through the same sensor: the settled max relative error at the sampling instants."""
+    from hemsmc.codegen.control import Measurement
+    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.host.build import build
+    from hemsmc.host.session import Link, RemoteController
+    from hemsmc.host.transport import native_pty
+    plant, s, T = vplant.VirtualPlant(tables), cfg.sensor, 1e-3
+    f = np.float32
+    errs = []
+    with native_pty(build(cfg, "host", cache).binary) as (port, _):
+        ctrl = RemoteController(Link(port, 1.0, 2), cfg, "lockstep")
+        for k in range(500):
+            counts = int(f(f(plant.eps) - f(s.offset)) / f(s.gain) + f(0.5))   # as the board reads it
+            eps = float(f(s.offset) + f(s.gain) * f(counts))
+            ref, ref_dot = reference_strain(cfg, k * T)
+            r = ctrl.update(Measurement(k * T, eps, ref, ref_dot))
+            plant.period(r.code)
+            if k * T >= cfg.simulation.settle_time - 1e-12:
+                errs.append(abs(eps - ref) / ref)
+    return max(errs)
+
+
+def _check_paper_run(m, expected_max_rel_err):
+    assert m["periods"] == 500 and m["ended_by"] == "done"
+    assert m["overruns"] == 0 and m["reference_underruns"] == 0 and m["skipped_periods"] == 0
+    assert m["telemetry_lost"] == 0 and m["lost_rows"] == [] and m["rows_logged"] == 500
+    assert m["safe_at_end"] is True
+    assert m["max_rel_err_settled"] == pytest.approx(expected_max_rel_err, rel=0.15)
+
+
+@pytest.mark.parametrize("reference", ["stream", "target"])
+def test_qemu_paper_run_in_real_time(reference, m4_lockstep, m4_plant, build_cache, tmp_path):
+    """The M4's plant is the tabulated one (for case 1 the core's own quadrature, so a closer match to
+    the inverse model than the converged plant of hil): compared with a lockstep run on that plant."""
+    _tools("qemu")
+    cfg = load(SAMPLED1)
+    m = _stream("qemu", cfg, tmp_path, build_cache, reference=reference)
+    _check_paper_run(m, m4_lockstep)
+    # the timer keeps the period: 25,000 SysTick ticks (1 ms at 25 MHz of virtual time), no jitter
+    # beyond the interrupt entry
+    assert m["period_ticks"] == 25_000 and 24_000 < m["tick_interval_min"] <= m["tick_interval_max"] < 26_000
+    assert 30_000 < m["update_instructions_max"] < m["period_instructions"] == 125_000
+    log = read_log(tmp_path / "log.csv")
+    np.testing.assert_allclose(log["t"], np.arange(500) * 1e-3, atol=1e-12)
+    if reference == "stream":
+        return
+    # the virtual actuator on the M4 is the tabulated plant of codegen/vplant.py: replayed in numpy with
+    # the codes the firmware wrote, it gives the strains it reported (float vs double, 16-bit sensor)
+    twin = vplant.VirtualPlant(m4_plant)
+    eps, eps_mat = [twin.eps], []
+    for code in log["dac_code"].astype(int):
+        e, em = twin.period(code)
+        eps.append(e)
+        eps_mat.append(em)
+    half_count = 0.5 * cfg.sensor.gain
+    assert np.max(np.abs(log["eps"] - np.array(eps[:-1]))) < half_count + 2e-8
+    assert np.max(np.abs((log["inv_err"] + log["u"]) - np.array(eps_mat))) < 1e-8
+
+
+@pytest.mark.parametrize("reference", ["stream", "target"])
+def test_native_paper_run_in_real_time(reference, lockstep, build_cache, tmp_path):
+    _tools("native-pty")
+    m = _stream("native-pty", load(SAMPLED1), tmp_path, build_cache, attempts=3, reference=reference)
+    _check_paper_run(m, lockstep["max_rel_err_settled"])
+    assert m["period_ticks"] == 1000 and m["update_us_max"] < 1000
+
+
+def test_native_virtual_plant_is_the_lockstep_plant(build_cache, tmp_path):
+    """On the host build the virtual actuator is hemsmc_plant.c, the plant of the lockstep runs: with a
+    sensor fine enough not to matter, the real-time run is the lockstep trajectory."""
+    _tools("native-pty")
+    cfg = load(SAMPLED1, *VARIANT)
+    m = _stream("native-pty", cfg, tmp_path / "rt", build_cache, attempts=3)
+    assert m["overruns"] == 0 and m["reference_underruns"] == 0 and m["telemetry_lost"] == 0
+    run_to_dir(cfg, NativeEngine(build_cache), tmp_path / "lock", "sampled", figures=False)
+    rt, lock = read_log(tmp_path / "rt" / "log.csv"), read_log(tmp_path / "lock" / "log.csv")
+    N = cfg.simulation.control_period
+    k = np.arange(1, 500)                  # lockstep row k N - 1 is the plant at t = k T
+    np.testing.assert_array_equal(rt["dac_code"][k], lock["dac_code"][k * N])
+    assert np.max(np.abs(rt["eps"][k] - lock["eps"][k * N - 1])) < 1e-9
+
+
+@pytest.mark.parametrize("mode, period_us", [("qemu", 500), ("native-pty", 50)])
+def test_overruns_are_counted_and_the_period_kept(mode, period_us, build_cache, tmp_path):
+    """A period shorter than the update: every update overruns, the tick that came meanwhile is skipped,
+    nothing catches up late, and the run still takes its periods on the timer's grid."""
+    _tools(mode)
+    m = _stream(mode, load(SAMPLED1), tmp_path, build_cache, reference="target", periods=200,
+                period_us=period_us)
+    assert m["periods"] == 200 and m["ended_by"] == "done"
+    assert m["overruns"] > 0 and m["skipped_periods"] > 0
+    assert m["updates"] + m["skipped_periods"] + m["rejected"] == 200     # no period unaccounted for
+    tel = np.genfromtxt(tmp_path / "telemetry.csv", delimiter=",", names=True)
+    flagged = (tel["flags"].astype(int) & FLAG["overrun"]) != 0
+    skipped = (tel["flags"].astype(int) & FLAG["skipped"]) != 0
+    assert flagged.sum() >= m["overruns"] - m["telemetry_lost"] and flagged.sum() > 0
+    assert np.all(flagged[skipped])                 # a skipped period is flagged as overrun ...
+    after = np.flatnonzero(skipped[1:] & (np.diff(tel["row"]) == 1)) + 1    # the row before it arrived
+    assert after.size and np.all(tel["code"][after] == tel["code"][after - 1])   # ... and holds the code
+    if mode == "qemu":
+        # virtual time, 62,500 instructions a period: the update (74k) and the plant (18k) overrun every
+        # time, the period after is skipped (the model stepped at the held code, 9k): exact alternation
+        assert m["overruns"] == m["updates"] == m["skipped_periods"] == 100 and m["late_ticks"] == 0
+
+
+def test_starved_reference_underruns_to_the_safe_code(build_cache, tmp_path):
+    _tools("native-pty")
+    cfg = load(SAMPLED1)
+    m = _stream("native-pty", cfg, tmp_path, build_cache, attempts=3, periods=150, starve_after=100)
+    assert m["ended_by"] == "done" and m["periods"] == 150
+    assert m["reference_underruns"] == 50 and m["samples_sent"] == 100
+    tel = np.genfromtxt(tmp_path / "telemetry.csv", delimiter=",", names=True)
+    flags = tel["flags"].astype(int)
+    starved = tel["period"] >= 100
+    assert np.all(flags[starved] & FLAG["underrun"]) and np.all(flags[starved] & FLAG["safe"])
+    assert not np.any(flags[~starved] & FLAG["underrun"])
+    safe_code = round((cfg.link.safe_field - cfg.dac.field_min) / (cfg.dac.field_max - cfg.dac.field_min)
+                      * 2 ** cfg.dac.bits)
+    assert np.all(tel["code"][starved] == safe_code) and m["dac_code_at_end"] == safe_code
+    assert np.all(np.isnan(tel["eps_ref"][starved]))       # no reference: none is invented
+
+
+class CutPort:
+    """A link that goes dead both ways once `after` bytes came from the target, for `seconds`."""
+
+    def __init__(self, port, after: int, seconds: float):
+        self.port, self.after, self.seconds = port, after, seconds
+        self.received = 0
+        self.cut_at = None
+
+    def _dead(self) -> bool:
+        if self.cut_at is None and self.received >= self.after:
+            self.cut_at = time.perf_counter()
+        return self.cut_at is not None and time.perf_counter() - self.cut_at < self.seconds
+
+    def write(self, data: bytes) -> int:
+        if not self._dead():
+            self.port.write(data)
+        return len(data)
+
+    def read(self, n: int = 1) -> bytes:
+        data = self.port.read(n)
+        dead = self._dead()
+        self.received += len(data)
+        return b"" if dead else data
+
+    @property
+    def in_waiting(self) -> int:
+        return self.port.in_waiting
+
+    @property
+    def timeout(self):
+        return self.port.timeout
+
+    @timeout.setter
+    def timeout(self, value) -> None:
+        self.port.timeout = value
+
+
+@pytest.mark.parametrize("case", ["finish", "safe"])
+def test_a_cut_link_is_survived_as_configured(case, build_cache, tmp_path):
+    """The link dies after ~100 rows for 1 s. realtime.link_loss = "finish" with the target's own
+    reference: the run ends by itself, all periods, DAC safe. "safe" with a streamed reference: the
+    buffer runs dry (underruns, safe code) and after link.safe_timeout of silence the firmware ends the
+    run. Either way the host finds the report when the link is back, and lists the rows it lost."""
+    _tools("native-pty")
+    cfg = load(SAMPLED1) if case == "finish" else load(SAMPLED1, *VARIANT, "realtime.buffer=32")
+    cuts = []
+
+    def cut(port):
+        cuts.append(CutPort(port, after=100 * 60, seconds=1.0))
+        return cuts[-1]
+
+    m = _stream("native-pty", cfg, tmp_path, build_cache, reference="target" if case == "finish" else "stream",
+                wrap=cut)
+    assert cuts[0].cut_at is not None
+    assert m["safe_at_end"] is True and m["telemetry_lost"] > 0 and len(m["lost_rows"]) == m["telemetry_lost"]
+    assert m["rows_logged"] + m["telemetry_lost"] == m["telemetry_rows"]
+    if case == "finish":
+        assert m["ended_by"] == "done" and m["periods"] == 500
+    else:
+        assert m["ended_by"] == "link lost" and m["periods"] < 500 and m["reference_underruns"] > 0
+
+
+def test_sigterm_stops_the_target_and_keeps_the_log(build_cache, tmp_path):
+    _tools("native-pty")
+    out = tmp_path / "run"
+    env = dict(os.environ, HEMSMC_CACHE=str(build_cache))
+    cmd = [sys.executable, "-m", "hemsmc", "stream", "--native-pty", "--config", str(SAMPLED1),
+           "--periods", "100000", "--out", str(out), "--no-figures"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            log = out / "log.csv"
+            if log.exists() and log.read_text().count("\n") > 200:
+                break
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130 and "interrupted" in err
+    metrics = __import__("json").loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["ended_by"] == "interrupted"
+    assert metrics["safe_at_end"] is True                  # STOP answered: the DAC holds the safe code
+    rows = read_log(out / "log.csv")["t"].size
+    assert 200 < rows < 10_000 and metrics["rows_logged"] == rows
+    # the firmware process (its binary lives in the build cache) is gone
+    assert subprocess.run(["pgrep", "-f", str(build_cache)], capture_output=True).returncode == 1
+
+
+def test_bad_realtime_input_is_refused_before_any_output(tmp_path):
+    with pytest.raises(ConfigError, match="sensor.gain"):
+        load(SAMPLED1, "sensor.gain=1e-9")                 # 16 bits of 1e-9: the reference does not fit
+    with pytest.raises(ConfigError, match="realtime.buffer"):
+        load(SAMPLED1, "realtime.buffer=3", "realtime.decimation=2")
+    with pytest.raises(ConfigError, match="realtime.underrun"):
+        load(SAMPLED1, 'realtime.underrun="maybe"')
+    with pytest.raises(StreamUsageError, match="realtime.decimation"):
+        run_stream(load(SAMPLED1), tmp_path / "x", "port", "loop://")   # 1 kHz of rows at 115200 bit/s
+    assert not (tmp_path / "x").exists()
+    proc = subprocess.run([sys.executable, "-m", "hemsmc", "stream", "--port", "loop://", "--config",
+                           str(SAMPLED1), "--out", str(tmp_path / "y")], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "realtime.decimation" in proc.stderr
+    assert not (tmp_path / "y").exists()
