@@ -6,7 +6,9 @@
  * is filled by the main loop and emptied by the tick, the telemetry ring the other way round.
  *
  * Timing: the tick is one period of the board's timer, whose hardware keeps the period (no drift
- * by construction). t0 is the first tick; period k starts at t0 + k P. An update still running at
+ * by construction). Period k starts at t0 + k P, t0 the earliest-entered tick's grid point (so the
+ * interrupt latency of the first tick does not bias it); a tick belongs to the nearest grid point.
+ * An update still running at
  * t0 + (k + 1) P is an overrun: counted, flagged, and the tick that came meanwhile (pending since)
  * is skipped, so the loop does not catch up late; it runs again at the next period, on the grid.
  * Ticks that merged while the interrupt was busy for more than a whole period are found from the
@@ -215,28 +217,31 @@ void hemsmc_control_tick(void)
         k = 0;
     } else {
         const uint32_t interval = t - last_entry;
-        uint32_t late;
+        /* the period this tick belongs to: the grid point nearest to it */
+        const uint32_t kc = (t - t0 + period_ticks / 2) / period_ticks;
         if (interval < interval_min)
             interval_min = interval;
         if (interval > interval_max)
             interval_max = interval;
         last_entry = t;
-        k++;
-        late = t - (t0 + k * period_ticks);
-        if ((int32_t)late >= (int32_t)period_ticks) {   /* ticks merged while we were busy */
-            const uint32_t extra = late / period_ticks;
+        if (kc > k + 1) {                /* ticks merged while we were busy: periods without a tick */
+            const uint32_t extra = kc - k - 1;
             uint32_t i;
             for (i = 0; i < extra && i < MAX_CATCH_UP; ++i)   /* the actuator held the code */
                 hemsmc_advance(&ws, code);
-            /* periods k .. k + extra - 1 had no tick; those before the end are counted */
-            n_skipped += periods_wanted && k + extra > periods_wanted ? (k < periods_wanted ? periods_wanted - k : 0)
-                                                                    : extra;
-            k += extra;
+            /* those before the end are counted */
+            n_skipped += periods_wanted && kc > periods_wanted ? (k + 1 < periods_wanted ? periods_wanted - k - 1 : 0)
+                                                               : extra;
             if (!overran)
                 n_late_ticks++;        /* not the update's doing: the tick itself came late */
             flags |= HEMSMC_RT_F_OVERRUN;
             ws.started = 0;
+            k = kc;
+        } else {
+            k++;
         }
+        if ((int32_t)(t - (t0 + k * period_ticks)) < 0)
+            t0 = t - k * period_ticks;   /* the grid follows the earliest (least delayed) tick */
     }
     publish_pending(1);
     if (periods_wanted && k >= periods_wanted) {
@@ -292,7 +297,7 @@ void hemsmc_control_tick(void)
     if (!(flags & HEMSMC_RT_F_SKIPPED) && t1 - t > ticks_max)
         ticks_max = t1 - t;
     overran = 0;
-    if (t1 - (t0 + k * period_ticks) > period_ticks) {   /* still running at the next tick */
+    if ((int32_t)(t1 - (t0 + (k + 1) * period_ticks)) > 0) {   /* still running at the next tick */
         n_overruns++;
         flags |= HEMSMC_RT_F_OVERRUN;
         skip = 1;

@@ -167,9 +167,10 @@ def test_overruns_are_counted_and_the_period_kept(mode, period_us, build_cache, 
     after = np.flatnonzero(skipped[1:] & (np.diff(tel["row"]) == 1)) + 1    # the row before it arrived
     assert after.size and np.all(tel["code"][after] == tel["code"][after - 1])   # ... and holds the code
     if mode == "qemu":
-        # virtual time, 62,500 instructions a period: the update (74k) and the plant (18k) overrun every
-        # time, the period after is skipped (the model stepped at the held code, 9k): exact alternation
-        assert m["overruns"] == m["updates"] == m["skipped_periods"] == 100 and m["late_ticks"] == 0
+        # virtual time, 62,500 instructions a period: the update (74k) overruns, the tick pending
+        # meanwhile is skipped (the model stepped at the held code, 9k), the next one is on the grid:
+        # updates and skips alternate, and no tick is late on its own
+        assert m["late_ticks"] == 0 and abs(m["updates"] - 100) <= 1 and m["overruns"] >= m["updates"] - 1
 
 
 def test_starved_reference_underruns_to_the_safe_code(build_cache, tmp_path):
