@@ -407,30 +407,24 @@ static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
 static void report(uint8_t seq)
 {
     uint8_t *p = msg + 2;
+    /* the u32 fields from offset 5, in the order of host/protocol.py RT_REPORT_FIELDS */
+    const uint32_t v[16] = {
+        n_periods, n_updates, n_overruns, n_skipped, n_underruns, n_late, n_overflow, n_rows,
+        n_rows_dropped, tx_dropped, n_rejected, ticks_max,
+#ifdef HEMSMC_VIRTUAL_ACTUATOR
+        hemsmc_va_ticks_max(),
+#else
+        0,
+#endif
+        interval_min, interval_max, period_ticks,
+    };
+    int i;
     p[0] = state;
     p[1] = end_reason;
     p[2] = safe;
     hemsmc_put_u16(p + 3, code);
-    hemsmc_put_u32(p + 5, n_periods);
-    hemsmc_put_u32(p + 9, n_updates);
-    hemsmc_put_u32(p + 13, n_overruns);
-    hemsmc_put_u32(p + 17, n_skipped);
-    hemsmc_put_u32(p + 21, n_underruns);
-    hemsmc_put_u32(p + 25, n_late);
-    hemsmc_put_u32(p + 29, n_overflow);
-    hemsmc_put_u32(p + 33, n_rows);
-    hemsmc_put_u32(p + 37, n_rows_dropped);
-    hemsmc_put_u32(p + 41, tx_dropped);
-    hemsmc_put_u32(p + 45, n_rejected);
-    hemsmc_put_u32(p + 49, ticks_max);
-#ifdef HEMSMC_VIRTUAL_ACTUATOR
-    hemsmc_put_u32(p + 53, hemsmc_va_ticks_max());
-#else
-    hemsmc_put_u32(p + 53, 0);
-#endif
-    hemsmc_put_u32(p + 57, interval_min);
-    hemsmc_put_u32(p + 61, interval_max);
-    hemsmc_put_u32(p + 65, period_ticks);
+    for (i = 0; i < 16; ++i)
+        hemsmc_put_u32(p + 5 + 4 * i, v[i]);
     hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
     hemsmc_put_u32(p + 71, periods_wanted);
     hemsmc_put_u32(p + 75, n_late_ticks);

@@ -16,6 +16,7 @@ from hemsmc.host.engines import NativeEngine
 from hemsmc.host.log import read_log
 from hemsmc.host.run import run_to_dir
 from hemsmc.host.stream.run import StreamUsageError, run_stream
+from hemsmc.host.transport import FaultyPort
 from helpers import ROOT, load
 from tools import require_tool
 
@@ -190,11 +191,12 @@ def test_starved_reference_underruns_to_the_safe_code(build_cache, tmp_path):
     assert np.all(np.isnan(tel["eps_ref"][starved]))       # no reference: none is invented
 
 
-class CutPort:
+class CutPort(FaultyPort):
     """A link that goes dead both ways once `after` bytes came from the target, for `seconds`."""
 
     def __init__(self, port, after: int, seconds: float):
-        self.port, self.after, self.seconds = port, after, seconds
+        super().__init__(port, rate=0.0)
+        self.after, self.seconds = after, seconds
         self.received = 0
         self.cut_at = None
 
@@ -213,18 +215,6 @@ class CutPort:
         dead = self._dead()
         self.received += len(data)
         return b"" if dead else data
-
-    @property
-    def in_waiting(self) -> int:
-        return self.port.in_waiting
-
-    @property
-    def timeout(self):
-        return self.port.timeout
-
-    @timeout.setter
-    def timeout(self, value) -> None:
-        self.port.timeout = value
 
 
 @pytest.mark.parametrize("case", ["finish", "safe"])
