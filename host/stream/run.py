@@ -122,6 +122,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
         raise StreamUsageError(f"--periods {periods}: must be >= 1")
     periods = periods or cfg.simulation.steps // cfg.simulation.control_period
     engine = HilEngine(mode, port, cache)
+    engine.name = f"stream-{mode}"
     from .. import qemu
     engine.qemu_shift = qemu.REALTIME_SHIFT
     engine.prepare(cfg)
