@@ -33,7 +33,10 @@
 #define REPORT_BODY 79
 #define MAX_BATCH_FIT ((HEMSMC_FRAME_MAX - 7) / (2 * RS))
 #define MAX_BATCH (MAX_BATCH_FIT > 255 ? 255 : MAX_BATCH_FIT)
-#define TELEMETRY_ROWS 64   /* rows queued for the link; a full queue drops (the host sees the gap) */
+#ifndef HEMSMC_RT_TELEMETRY_ROWS
+#define HEMSMC_RT_TELEMETRY_ROWS 64   /* rows queued for the link; a full queue drops (the host sees the gap) */
+#endif
+#define TELEMETRY_ROWS HEMSMC_RT_TELEMETRY_ROWS
 #define MAX_CATCH_UP 16      /* merged periods the inverse model is stepped through (bounded time) */
 /* transmit room telemetry leaves free, so that an answer (ack, report, error) always fits */
 #define TX_RESERVE HEMSMC_WIRE_MAX(REPORT_BODY + 2)

@@ -124,7 +124,7 @@ def _run(cmd: list[str], cwd: Path) -> None:
 def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
     fw = FIRMWARE_DIR
     cmd = [cc, *warning_flags(cfg.firmware.real), *sanitize_flags(), "-O2", "-DHEMSMC_WITH_PLANT",
-           "-DHEMSMC_VIRTUAL_ACTUATOR",
+           "-DHEMSMC_VIRTUAL_ACTUATOR", "-DHEMSMC_RT_TELEMETRY_ROWS=1024",   # a host process can afford a second of rows
            f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
            "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES + BOARD_COMMON],
            str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]

@@ -32,6 +32,7 @@ from .session import StreamError, StreamSession
 TELEMETRY_COLUMNS = ("row", "period", "t", "flags", "code", "level", "update_ticks", "eps", "eps_ref", "u",
                      "s", "eps_mat_plant")
 KEEPALIVE_S = 0.1
+SILENCE_S = 3.0              # the host gives up on a target silent this long (or the link's retry time)
 ROW_WIRE_BYTES = 60          # an RT_ROW frame of a float build on the wire, delimiters included (double: 80)
 
 
@@ -183,12 +184,13 @@ def _loop(sess: StreamSession, reference: str, periods: int, starve_after: int |
     next_keepalive = time.perf_counter() + KEEPALIVE_S
     if reference == "stream":
         sess.feed(periods, starve_after)              # the prefill: the target starts once it is there
-    silence = sess.link.timeout * (sess.link.retries + 1)
+    silence = max(sess.link.timeout * (sess.link.retries + 1), SILENCE_S)
     while not st.ended:
         sess.pump(0.005)
         now = time.perf_counter()
         if now - st.last_rx > silence:
-            raise TargetLost(f"no frame from the target for {silence:g} s (link.timeout x (link.retries + 1))")
+            raise TargetLost(f"no frame from the target for {silence:g} s (link.timeout x (link.retries + 1), "
+                             f"at least {SILENCE_S:g} s)")
         if now - st.last_row > silence and st.rows_received == 0:
             state = P.RT_STATES.get((st.report or {}).get("state"), "unknown")
             raise StreamError(f"no telemetry {silence:g} s after RT_START (target {state})")
@@ -235,7 +237,7 @@ def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, 
              late_ticks=report.get("late_ticks"),
              reference_underruns=report.get("underruns"), late_samples=report.get("late_samples"),
              overflow_samples=report.get("overflow_samples"), rejected=report.get("rejected"),
-             telemetry_rows=made, rows_logged=len(st.rows_seen), telemetry_lost=len(lost), lost_rows=lost,
+             telemetry_rows=made, rows_logged=int(log["t"].size), telemetry_lost=len(lost), lost_rows=lost,
              rows_dropped_on_target=report.get("rows_dropped"), frames_dropped_on_target=report.get("tx_dropped"),
              safe_at_end=report.get("safe"), dac_code_at_end=report.get("code"),
              update_ticks_max=report.get("update_ticks_max"), plant_ticks_max=report.get("plant_ticks_max"),
