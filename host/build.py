@@ -2,7 +2,8 @@
 
 Targets: ``host`` (the system cc; a POSIX process that speaks the protocol on
 stdin/stdout and carries the simulated plant for native closed-loop runs) and
-``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M4F image for QEMU). The cache key
+``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M4F image for QEMU) and ``stm32f405``
+(arm-none-eabi-gcc, an image for the STM32F405, which QEMU runs as netduinoplus2). The cache key
 covers the config hash, the real type, the target, the compiler and every
 template and firmware source, so a change to any of them rebuilds.
 """
@@ -24,6 +25,7 @@ WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
 FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]
 FIRMWARE_SOURCES = ("main.c", "protocol.c")
 BOARD_COMMON = ("txq.c",)   # shared by the boards (their Makefiles add it themselves)
+MCU_TARGETS = ("mps2-an386", "stm32f405")   # boards under firmware/boards/ built with arm-none-eabi-gcc
 
 
 class BuildError(RuntimeError):
@@ -85,8 +87,8 @@ def _sources_digest() -> str:
 
 def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build:
     """Generate and compile (or reuse the cached build of) cfg for `target`."""
-    if target not in ("host", "mps2-an386"):
-        raise BuildError(f"target {target!r}: must be 'host' or 'mps2-an386'")
+    if target != "host" and target not in MCU_TARGETS:
+        raise BuildError(f"target {target!r}: must be 'host' or one of {', '.join(MCU_TARGETS)}")
     cc = find_compiler(target)
     extra = sanitize_flags() if target == "host" else []
     key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
@@ -103,7 +105,7 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build
         if target == "host":
             _compile_host(cfg, cc, tmp)
         else:
-            _compile_mcu(cfg, tmp)
+            _compile_mcu(cfg, tmp, target)
             gen.report["size"] = elf_size(tmp / "hemsmc.elf")
             (tmp / "gen" / "hemsmc_report.json").write_text(json.dumps(gen.report, indent=2) + "\n")
     except BaseException:
@@ -129,8 +131,8 @@ def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
     _run(cmd, directory)
 
 
-def _compile_mcu(cfg: Config, directory: Path) -> None:
-    board = FIRMWARE_DIR / "boards" / "mps2-an386"
+def _compile_mcu(cfg: Config, directory: Path, target: str) -> None:
+    board = FIRMWARE_DIR / "boards" / target
     srcs = " ".join(str(p) for p in [directory / "gen" / "hemsmc_core.c",
                                     *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])
     cmd = ["make", "-s", "-C", str(board), f"OUT={directory}", "NAME=hemsmc", f"SRCS={srcs}",
@@ -190,7 +192,6 @@ session: all
 clean:
 \trm -rf build
 """
-TREE_QEMU_MACHINES = {"mps2-an386": "mps2-an386"}  # board -> QEMU machine of the tree's QEMU recipes
 
 
 def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
@@ -203,10 +204,10 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
     for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h"):
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
-                    ignore=shutil.ignore_patterns("echo_test.c"))
+                    ignore=shutil.ignore_patterns("echo_test.c", "board_test.c"))
     from . import qemu
     makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg),
-                                    machine=TREE_QEMU_MACHINES.get(board, qemu.MACHINE), shift=qemu.DEFAULT_SHIFT)
+                                    machine=qemu.MACHINES[board][0], shift=qemu.DEFAULT_SHIFT)
     (out_dir / "Makefile").write_text(makefile)
     (out_dir / "hemsmc_config.toml").write_text(to_toml(cfg, f"The config this firmware was generated from "
                                                              f"(hash {cfg.hash()}); hemsmc hil --config it."))

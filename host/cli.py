@@ -128,7 +128,7 @@ def cmd_hil(args) -> int:
     if warning:
         print(f"hemsmc: warning: {warning}", file=sys.stderr)
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
-    metrics = _run_engine(args, HilEngine(mode, args.port, wrap=_fault_wrapper(args)), "sampled")
+    metrics = _run_engine(args, HilEngine(mode, args.port, wrap=_fault_wrapper(args), target=args.target), "sampled")
     link = dict(metrics.get("link", {}))
     faults = link.pop("faults", None)
     print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
@@ -305,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="real type of the core (as --set firmware.real=...)")
     p.add_argument("--with-plant", action="store_true",
                    help="also emit the simulated plant and closed loop of the host build")
-    p.add_argument("--target", choices=("mps2-an386",), default=None,
+    p.add_argument("--target", choices=("mps2-an386", "stm32f405"), default=None,
                    help="emit a buildable firmware tree for a board (core, firmware, board files, Makefile)")
     p.set_defaults(func=cmd_generate)
 
@@ -321,6 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
     _add_faults(p)
+    p.add_argument("--target", choices=("mps2-an386", "stm32f405"), default="mps2-an386",
+                   help="board of --qemu: mps2-an386 (default) or stm32f405 (QEMU netduinoplus2)")
     p.set_defaults(func=cmd_hil)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")

@@ -49,10 +49,11 @@ class HilEngine:
     """An engine (host/engines.py) whose controller is firmware on a link."""
 
     def __init__(self, mode: str, port: str | None = None, cache: Path | None = None,
-                 wrap=None):
+                 wrap=None, target: str = "mps2-an386"):
         if mode not in ("port", "qemu", "native-pty"):
             raise ValueError(f"mode {mode!r}")
         self.mode, self.port_url, self.cache = mode, port, cache
+        self.target = target          # the MCU board QEMU runs (host/qemu.py MACHINES)
         self.name = {"port": "hil-port", "qemu": "hil-qemu", "native-pty": "hil-native-pty"}[mode]
         self.wrap = wrap              # optional port wrapper: fault injection (host/link/faults.py)
         self.link_stats = None
@@ -63,7 +64,7 @@ class HilEngine:
     def prepare(self, cfg: Config) -> None:
         """Build (cached by hash) the image for cfg; nothing to build for a real port."""
         if self.mode != "port":
-            self._built = built(cfg, "mps2-an386" if self.mode == "qemu" else "host", self.cache, self.name,
+            self._built = built(cfg, self.target if self.mode == "qemu" else "host", self.cache, self.name,
                                 self._built)
             self.image = self._built[1]
 
@@ -89,8 +90,8 @@ class HilEngine:
             if qemu.find_qemu() is None:
                 raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
             with ExitStack() as stack:
-                with phase(f"{self.name}: QEMU {qemu.MACHINE} start"):
-                    q = stack.enter_context(qemu.launch(self.image.binary))
+                with phase(f"{self.name}: QEMU {qemu.MACHINES[self.target][0]} start"):
+                    q = stack.enter_context(qemu.launch(self.image.binary, target=self.target))
                     port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
                 stack.callback(port.close)
                 yield port, q.process
@@ -120,9 +121,10 @@ class HilEngine:
             return {}
         if self.mode == "qemu":
             from . import qemu
-            ins = [qemu.instructions_from_ticks(c, qemu.DEFAULT_SHIFT) for c in costs]
+            clock_hz = qemu.MACHINES[self.target][1]
+            ins = [qemu.instructions_from_ticks(c, qemu.DEFAULT_SHIFT, clock_hz) for c in costs]
             return dict(update_instructions_mean=sum(ins) / len(ins), update_instructions_max=max(ins),
-                        icount_shift=qemu.DEFAULT_SHIFT)
+                        icount_shift=qemu.DEFAULT_SHIFT, qemu_target=self.target)
         if self.mode == "native-pty":
             return dict(update_cost_us_mean=sum(costs) / len(costs), update_cost_us_max=max(costs))
         return {}

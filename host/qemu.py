@@ -1,6 +1,9 @@
-"""Run a firmware ELF on QEMU's mps2-an386 machine (Cortex-M4F), its UART0 on a TCP port.
+"""Run a firmware ELF on QEMU (Cortex-M4F), its first UART on a TCP port.
 
-    with qemu.launch("build/hemsmc.elf") as q:
+Targets: mps2-an386 (machine mps2-an386, UART0) and stm32f405 (machine netduinoplus2, USART1:
+QEMU connects the first -serial to the SoC's first USART).
+
+    with qemu.launch("build/hemsmc.elf", target="stm32f405") as q:
         link = serial.serial_for_url(q.url, timeout=1)
 
 QEMU runs with -icount: the guest's clock then advances by a fixed 2^shift ns
@@ -24,6 +27,9 @@ from .transport import stop_process
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
+# target -> (QEMU machine, the processor clock QEMU gives it, which the board's SysTick counts):
+# netduinoplus2 runs its STM32F405 at a fixed 168 MHz (QEMU models no RCC).
+MACHINES = {"mps2-an386": (MACHINE, CPU_HZ), "stm32f405": ("netduinoplus2", 168e6)}
 DEFAULT_SHIFT = 0  # -icount shift of sessions: one instruction per ns, 40 instructions a tick
 
 
@@ -43,9 +49,9 @@ def instructions_from_ticks(ticks: float, shift: int, clock_hz: float = CPU_HZ) 
     """Instructions executed in `ticks` SysTick ticks under -icount shift=`shift`.
 
     Under -icount every instruction takes exactly 2^shift ns of virtual time, and
-    SysTick counts the 25 MHz processor clock in that virtual time (40 ns a tick),
-    so instructions = ticks * 40 / 2^shift. The resolution is one tick, i.e.
-    40 / 2^shift instructions.
+    SysTick counts the processor clock in that virtual time (mps2: 25 MHz, 40 ns a
+    tick; stm32f405: 168 MHz, 5.95 ns), so instructions = ticks * 40 / 2^shift on
+    mps2. The resolution is one tick, i.e. 40 / 2^shift instructions there.
     """
     return ticks * (1e9 / clock_hz) / 2 ** shift
 
@@ -76,8 +82,9 @@ def _wait_listening(process: subprocess.Popen, port: int, timeout: float) -> boo
 
 @contextlib.contextmanager
 def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Sequence[str] = (),
-           timeout: float = 10.0) -> Iterator[QemuProcess]:
-    """Run `elf_path` under QEMU until the block ends; yields a QemuProcess.
+           timeout: float = 10.0, target: str = "mps2-an386") -> Iterator[QemuProcess]:
+    """Run `elf_path` under QEMU (the machine of `target`, see MACHINES) until the block ends;
+    yields a QemuProcess.
 
     icount_shift=None runs without -icount (host speed, no instruction timing).
     With icount, sleep=off makes an idle core (WFI) jump straight to the next
@@ -95,7 +102,7 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
         raise RuntimeError(f"{QEMU} not found on PATH")
     icount = [] if icount_shift is None else ["-icount", f"shift={int(icount_shift)},sleep=off"]
     port = _free_port()
-    command = [qemu, "-M", MACHINE, "-nographic", "-monitor", "none", *icount,
+    command = [qemu, "-M", MACHINES[target][0], "-nographic", "-monitor", "none", *icount,
                "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
                "-kernel", str(elf_path), *extra_args]
     # QEMU's output goes to a file, not a pipe, so it can never block on a full pipe.

@@ -1,0 +1,50 @@
+# Firmware ELF and binary for the STM32F405 (QEMU: -M netduinoplus2):
+#   make [SRCS="app.c ..."] [INC="dir ..."] [OUT=build] [NAME=hemsmc] [EXTRA_CFLAGS=...] [HSE_HZ=8000000]
+# SRCS are the sources besides the board's own (default: the board self-test); INC the include
+# directories they need (firmware/, for hal.h, is always there). HSE_HZ is the board's crystal.
+
+BOARD := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
+FIRMWARE := $(abspath $(BOARD)/../..)
+
+SRCS ?= $(BOARD)/board_test.c
+INC ?=
+EXTRA_CFLAGS ?= $(if $(filter $(BOARD)/board_test.c,$(SRCS)),-DHEMSMC_DAC_BITS=12)
+OUT ?= build
+NAME ?= hemsmc
+HSE_HZ ?= 8000000
+
+CC := arm-none-eabi-gcc
+OBJCOPY := arm-none-eabi-objcopy
+SIZE := arm-none-eabi-size
+
+ARCH := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+CFLAGS := $(ARCH) -O2 -std=c99 -pedantic -Wall -Wextra -Werror \
+          -ffunction-sections -fdata-sections -DHSE_HZ=$(HSE_HZ)u \
+          -I$(FIRMWARE) $(addprefix -I,$(INC)) $(EXTRA_CFLAGS)
+# Own start-up code, newlib-nano for libc/libm; nosys only stubs syscalls should something
+# pull one in (nothing here does).
+LDFLAGS := -nostartfiles --specs=nano.specs --specs=nosys.specs \
+           -T$(BOARD)/link.ld -Wl,--gc-sections -Wl,-Map=$(OUT)/$(NAME).map
+LDLIBS := -lm
+
+ELF := $(OUT)/$(NAME).elf
+BIN := $(OUT)/$(NAME).bin
+ALL_SRCS := $(BOARD)/startup.c $(BOARD)/board.c $(SRCS)
+HEADERS := $(FIRMWARE)/hal.h $(wildcard $(addsuffix /*.h,$(INC)))
+
+.PHONY: all clean
+all: $(BIN)
+
+# One compiler call for all sources: the firmware is small, and objects of equally named
+# sources from different directories cannot collide.
+$(ELF): $(ALL_SRCS) $(HEADERS) $(BOARD)/link.ld $(BOARD)/Makefile
+	@mkdir -p $(OUT)
+	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(ALL_SRCS) $(LDLIBS)
+	$(SIZE) $@
+
+# The flash image from 0x08000000, for st-flash, dfu-util or openocd.
+$(BIN): $(ELF)
+	$(OBJCOPY) -O binary $< $@
+
+clean:
+	rm -f $(ELF) $(BIN) $(OUT)/$(NAME).map

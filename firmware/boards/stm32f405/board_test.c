@@ -1,0 +1,81 @@
+/* Board self-test over the link (one command byte, then its answer; other bytes are echoed):
+ *   'M'  ticks (u32) of a fixed float loop (1000 x load, multiply, add, store): FPU and tick rate
+ *   'T'  rate (u32, Hz) -> control ticks counted (u32) while 20 ms of hemsmc_hal_ticks() pass,
+ *        then the tick rate (u32): the control timer and its interrupt
+ *   'A'  two strain readings (u32 each): ADC1
+ *   'D'  code (u32) -> the code the board keeps after writing the DAC (u32)
+ * Numbers are little-endian. */
+#include "hal.h"
+
+#define LOOP_ITERATIONS 1000
+
+static volatile float acc = 1.0f;
+static volatile uint32_t control_ticks;
+
+void hemsmc_control_tick(void)
+{
+    control_ticks++;
+}
+
+extern volatile uint32_t hemsmc_board_dac_code;
+
+static void put_u32(uint32_t v)
+{
+    uint8_t out[4];
+    out[0] = (uint8_t)v;
+    out[1] = (uint8_t)(v >> 8);
+    out[2] = (uint8_t)(v >> 16);
+    out[3] = (uint8_t)(v >> 24);
+    hemsmc_hal_uart_write(out, sizeof out);
+}
+
+static uint32_t get_u32(void)
+{
+    uint32_t v = 0;
+    int k = 0;
+    uint8_t byte;
+    while (k < 4) {
+        if (hemsmc_hal_uart_read(&byte)) {
+            v |= (uint32_t)byte << (8 * k++);
+        }
+    }
+    return v;
+}
+
+int main(void)
+{
+    uint8_t byte;
+    hemsmc_hal_init();
+    for (;;) {
+        hemsmc_hal_poll();
+        if (!hemsmc_hal_uart_read(&byte)) {
+            continue;
+        }
+        if (byte == 'M') {
+            const uint32_t start = hemsmc_hal_ticks();
+            int i;
+            for (i = 0; i < LOOP_ITERATIONS; i++) {
+                acc = acc * 0.999f + 0.5f;
+            }
+            put_u32(hemsmc_hal_ticks() - start);
+        } else if (byte == 'T') {
+            const uint32_t rate = get_u32(), span = hemsmc_hal_tick_hz() / 50u, start = hemsmc_hal_ticks();
+            control_ticks = 0;
+            hemsmc_hal_control_timer_start(rate);
+            while (hemsmc_hal_ticks() - start < span) {
+            }
+            hemsmc_hal_control_timer_stop();
+            put_u32(control_ticks);
+            put_u32(hemsmc_hal_tick_hz());
+        } else if (byte == 'A') {
+            const uint32_t a = hemsmc_hal_strain_read();
+            put_u32(a);
+            put_u32(hemsmc_hal_strain_read());
+        } else if (byte == 'D') {
+            hemsmc_hal_dac_write(get_u32());
+            put_u32(hemsmc_board_dac_code);
+        } else {
+            hemsmc_hal_uart_write(&byte, 1);
+        }
+    }
+}
