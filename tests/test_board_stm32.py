@@ -1,0 +1,98 @@
+"""The STM32F405 board: its generated tree builds warning-free and fits the part, its self-test
+answers on QEMU's netduinoplus2 (UART, FPU, SysTick rate, ADC, DAC writes), and a HIL session on it
+gives the same codes as on mps2-an386."""
+import re
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+from hemsmc.host import qemu
+from hemsmc.host.build import export_tree
+from hemsmc.host.hil import HilEngine
+from hemsmc.host.log import read_log
+from hemsmc.host.run import run_to_dir
+from helpers import ROOT, load
+from tools import require_tool
+
+BOARD = ROOT / "firmware" / "boards" / "stm32f405"
+SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
+FLASH, SRAM = 1024 * 1024, 128 * 1024
+
+
+def _tools():
+    for tool in ("make", "arm-none-eabi-gcc", qemu.QEMU):
+        require_tool(tool)
+
+
+def test_generated_tree_builds_warning_free_and_fits(tmp_path):
+    _tools()
+    cfg = load(SAMPLED1)
+    # export_tree runs make, which compiles with -std=c99 -pedantic -Wall -Wextra -Werror and the
+    # float warnings: a warning fails it
+    report = export_tree(cfg, tmp_path / "fw", "stm32f405")
+    assert "-Wdouble-promotion" in (tmp_path / "fw" / "Makefile").read_text()
+    size = report["size"]
+    assert size["text"] > report["flash_bytes"] and size["bss"] >= report["ram_bytes"]
+    assert size["flash"] <= FLASH and size["ram"] + 16 * 1024 <= SRAM     # with the 16 KiB stack
+    image = (tmp_path / "fw" / "build" / "hemsmc.bin").read_bytes()
+    assert len(image) == size["flash"]           # .bin = vector table, code, tables, .data image
+    sp, reset = struct.unpack("<II", image[:8])
+    assert sp == 0x20000000 + SRAM               # the stack from the top of SRAM
+    assert 0x08000000 < reset < 0x08000000 + len(image) and reset & 1   # a Thumb address in flash
+
+
+def _u32(link, n=1):
+    data = link.read(4 * n)
+    assert len(data) == 4 * n, f"expected {4 * n} bytes from the board, got {data!r}"
+    return struct.unpack(f"<{n}I", data)
+
+
+def test_board_self_test_on_netduinoplus2(tmp_path):
+    _tools()
+    subprocess.run(["make", "-s", "-C", str(BOARD), f"OUT={tmp_path}"], check=True, capture_output=True)
+    log = tmp_path / "qemu.log"
+    with qemu.launch(tmp_path / "hemsmc.elf", target="stm32f405", extra_args=["-d", "unimp", "-D", str(log)]) as q, \
+            serial.serial_for_url(q.url, timeout=5) as link:
+        payload = bytes(range(0x80, 0x100)) * 2          # no command bytes: all echoed
+        link.write(payload)
+        assert link.read(len(payload)) == payload
+        link.write(b"M")
+        (ticks,) = _u32(link)
+        # SysTick counts QEMU's 168 MHz CPU clock, so ticks convert to instructions at that rate:
+        # 1000 iterations of 6 instructions (as on mps2-an386). At another rate the count is off
+        # by far more than this window (25 MHz would give 7x fewer).
+        assert 5_000 < qemu.instructions_from_ticks(ticks, 0, qemu.MACHINES["stm32f405"][1]) < 8_000
+        link.write(b"A")
+        assert all(v <= 0xFFF for v in _u32(link, 2))    # 12-bit counts; the bounded EOC wait returns
+        codes = []
+        for code in (0, 1, 2048, 4095, 5000):
+            link.write(b"D" + struct.pack("<I", code))
+            codes.append(_u32(link)[0])
+        assert codes == [0, 1, 2048, 4095, 4095]         # clamped to the 12-bit DAC
+    # the DAC is QEMU's unimplemented device: its register writes are logged. DHR12L1 (offset 0xc)
+    # gets each code left-aligned
+    writes = re.findall(r"DAC: unimplemented device write \(size 4, offset 0x00c, value (0x[0-9a-f]+)\)",
+                        log.read_text())
+    assert [int(v, 16) for v in writes] == [c << 4 for c in codes]
+
+
+def test_hil_session_on_stm32f405_gives_the_codes_of_mps2(tmp_path):
+    _tools()
+    cfg = load(SAMPLED1, "simulation.steps=600")      # 60 updates
+    runs = {}
+    for target in ("mps2-an386", "stm32f405"):
+        metrics = run_to_dir(cfg, HilEngine("qemu", cache=tmp_path / "cache", target=target),
+                             tmp_path / target, "sampled", figures=False)
+        assert metrics["control_updates"] == 60 and metrics["link"]["retries"] == 0
+        runs[target] = (metrics, read_log(tmp_path / target / "log.csv"))
+    (m_mps2, mps2), (m_stm, stm) = runs["mps2-an386"], runs["stm32f405"]
+    for key in ("dac_code", "eps", "E", "u"):
+        np.testing.assert_array_equal(stm[key], mps2[key])
+    assert m_stm["qemu_target"] == "stm32f405"
+    # the same code on the same core: the same instruction count, measured with each board's clock
+    # (mps2 ticks are 40 instructions, stm32f405 ticks 5.95)
+    assert abs(m_stm["update_instructions_mean"] / m_mps2["update_instructions_mean"] - 1) < 0.002
