@@ -1,0 +1,174 @@
+"""The STM32F405 image: flash/RAM, and cycles per control update on the real part, in one run.
+
+    python3 bench/bench_stm32.py [--config configs/sampled_case1.toml ...] [--bits 12]
+
+For each config (and each --bits override), builds the stm32f405 image, runs the config's HIL
+session on QEMU netduinoplus2 (-icount: instructions per update, max and mean), and estimates the
+cycles of one update at 168 MHz for two placements of the core's tables:
+
+  flash  the tables stay in flash (5 wait states), read through the ART accelerator. Data reads
+         go through its D-cache: 8 lines of 128 bits (16 bytes). A read that hits costs nothing
+         extra; a miss fetches the line from flash: 5 wait-state cycles more than a zero-wait read.
+  RAM    the tables copied to SRAM (or CCM) at start-up: zero wait states, no stall.
+
+Model: cycles = instructions + 5 x (ART D-cache misses of the update's table reads). One cycle per
+instruction is the Cortex-M4's best case (loads that do not pipeline, FP multiply-accumulates and
+taken branches take more), so both numbers are lower bounds of the compute; the difference between
+them is the cost of the placement. The misses are counted by running the address trace of the
+table reads (the loop of period_step in codegen/templates/hemsmc_core.c.j2: per E_I node the six
+map reals, then its weight; the node's map is EI_STRIDE maps after the previous one) through an
+8-line LRU cache of 16-byte lines, with the table addresses from the linked ELF, for every code of
+the search range; an update costs its bisection trials times that. Instruction fetches are not
+charged: the update's code (period_step + hemsmc_update, sizes printed) fits the ART's 1 KiB
+instruction cache, and its prefetch covers straight-line code.
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+import tempfile
+from collections import OrderedDict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+from hemsmc.codegen import config
+from hemsmc.host.build import BuildError, build
+from hemsmc.host.hil import HilEngine
+from hemsmc.host.run import run_to_dir
+
+HCLK = 168e6
+WAIT_STATES = 5
+LINE = 16            # bytes of a flash line and of an ART D-cache line (128 bits)
+DCACHE_LINES = 8
+SRAM, FLASH = 128 * 1024, 1024 * 1024
+
+
+def defines(header: Path) -> dict:
+    return {m[1]: int(m[2]) for m in re.finditer(r"#define (HEMSMC_\w+) \(?(-?\d+)", header.read_text())}
+
+
+def symbols(elf: Path) -> dict:
+    out = subprocess.run(["arm-none-eabi-nm", "-S", str(elf)], capture_output=True, text=True, check=True).stdout
+    syms = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 4:
+            syms[parts[3]] = (int(parts[0], 16), int(parts[1], 16))
+    return syms
+
+
+def ei_offset0(tables_h: Path) -> int:
+    m = re.search(r"hemsmc_ei_offset\[HEMSMC_N_EI\] = \{\s*(-?\d+)", tables_h.read_text())
+    if m is None:
+        raise RuntimeError("hemsmc_ei_offset not found: the core's tables changed, update this model")
+    return int(m[1])
+
+
+def misses_of_step(code: int, d: dict, maps: int, weight: int, dac_field: int, off0: int, real: int) -> int:
+    """ART D-cache misses of one period_step at `code`, from a cold cache."""
+    cache: OrderedDict = OrderedDict()
+    misses = 0
+
+    def read(addr: int, size: int) -> None:
+        nonlocal misses
+        for line in range(addr // LINE, (addr + size - 1) // LINE + 1):
+            if line in cache:
+                cache.move_to_end(line)
+            else:
+                misses += 1
+                cache[line] = None
+                if len(cache) > DCACHE_LINES:
+                    cache.popitem(last=False)
+
+    read(dac_field + code * real, real)
+    n_fc, n_ei, stride = d["HEMSMC_N_FC"], d["HEMSMC_N_EI"], d["HEMSMC_EI_STRIDE"]
+    for i in range(n_fc):
+        m = maps + (i * d["HEMSMC_N_GRID"] + code + off0 - d["HEMSMC_GRID_MIN"]) * 6 * real
+        for j in range(n_ei):
+            read(m + j * stride * 6 * real, 6 * real)
+            read(weight + (i * n_ei + j) * real, real)
+    return misses
+
+
+def estimate(image, metrics: dict) -> dict:
+    gen = image.directory / "gen"
+    d = defines(gen / "hemsmc_config.h")
+    syms = symbols(image.binary)
+    needed = ("hemsmc_maps", "hemsmc_weight", "hemsmc_dac_field", "period_step", "hemsmc_update")
+    missing = [s for s in needed if s not in syms]
+    if missing:
+        raise RuntimeError(f"symbols {missing} not in the image: the core changed, update this model")
+    real = d["HEMSMC_REAL_SIZE"]
+    off0 = ei_offset0(gen / "hemsmc_tables.h")
+    per_step = [misses_of_step(c, d, syms["hemsmc_maps"][0], syms["hemsmc_weight"][0],
+                               syms["hemsmc_dac_field"][0], off0, real)
+                for c in range(d["HEMSMC_CODE_LO"], d["HEMSMC_CODE_HI"] + 1)]
+    updates = metrics["control_updates"]
+    trials_mean = metrics["inverse_evaluations"] / updates
+    trials_max = d["HEMSMC_MAX_TRIALS"]
+    ins_max, ins_mean = metrics["update_instructions_max"], metrics["update_instructions_mean"]
+    stall_max = WAIT_STATES * trials_max * max(per_step)
+    stall_mean = WAIT_STATES * trials_mean * sum(per_step) / len(per_step)
+    code_bytes = syms["period_step"][1] + syms["hemsmc_update"][1]
+    return dict(ins_max=ins_max, ins_mean=ins_mean, trials_max=trials_max, trials_mean=trials_mean,
+                misses_step_max=max(per_step), misses_step_mean=sum(per_step) / len(per_step),
+                flash_max=ins_max + stall_max, flash_mean=ins_mean + stall_mean,
+                ram_max=ins_max, ram_mean=ins_mean, code_bytes=code_bytes,
+                tables=image.report["flash_bytes"])
+
+
+def bench(cfg, label: str, cache: Path) -> None:
+    try:
+        image = build(cfg, "stm32f405", cache)
+    except (BuildError, config.ConfigError) as exc:
+        print(f"{label}: not buildable for stm32f405: {str(exc).splitlines()[0]}")
+        return
+    z = image.report["size"]
+    print(f"{label}: m = {image.report['dac_bits']}, {image.report['n_nodes']} nodes; image text {z['text']}, "
+          f"data {z['data']}, bss {z['bss']} bytes: flash {z['flash']} of {FLASH} ({100 * z['flash'] / FLASH:.1f} %), "
+          f"RAM {z['ram']} + 16384 stack of {SRAM} ({100 * (z['ram'] + 16384) / SRAM:.1f} %); "
+          f"tables {image.report['flash_bytes']} bytes")
+    with tempfile.TemporaryDirectory() as tmp:
+        metrics = run_to_dir(cfg, HilEngine("qemu", cache=cache, target="stm32f405"), Path(tmp) / "run",
+                             "sampled", figures=False)
+    e = estimate(image, metrics)
+    print(f"  QEMU netduinoplus2: {metrics['control_updates']} updates, instructions per update max "
+          f"{e['ins_max']:.0f}, mean {e['ins_mean']:.0f}; bisection trials max {e['trials_max']}, mean "
+          f"{e['trials_mean']:.2f}; max_rel_err_settled {metrics['max_rel_err_settled']:.4g}")
+    print(f"  ART D-cache misses per period_step: max {e['misses_step_max']}, mean {e['misses_step_mean']:.1f} "
+          f"(update code {e['code_bytes']} bytes: fits the 1 KiB I-cache)")
+    for where in ("flash", "ram"):
+        name = "tables in flash, ART on, 5 WS" if where == "flash" else "tables in SRAM/CCM, 0 WS   "
+        mx, mean = e[f"{where}_max"], e[f"{where}_mean"]
+        print(f"  {name}: cycles per update max {mx:.0f}, mean {mean:.0f} = {mx / HCLK * 1e6:.1f} us max at "
+              f"168 MHz ({100 * mx * 1e3 / HCLK:.1f} % of a 1 kHz period, {100 * mx * 1e4 / HCLK:.1f} % of 10 kHz)")
+    fits_ram = e["tables"] + image.report["size"]["ram"] + 16384 <= SRAM
+    print(f"  copying the tables to SRAM: {'possible' if fits_ram else 'impossible'} "
+          f"({e['tables']} table bytes + {image.report['size']['ram']} RAM + 16384 stack vs {SRAM}); "
+          f"flash costs {100 * (e['flash_max'] / e['ram_max'] - 1):.0f} % more cycles (worst case)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", action="append", default=None, help="config(s); default: sampled_case1")
+    ap.add_argument("--bits", type=int, action="append", default=[],
+                    help="also run each config with dac.bits = BITS (e.g. 12)")
+    args = ap.parse_args()
+    paths = args.config or [str(ROOT / "configs" / "sampled_case1.toml")]
+    with tempfile.TemporaryDirectory() as cache:
+        for path in paths:
+            bench(config.load(path, []), Path(path).name, Path(cache))
+            for bits in args.bits:
+                try:
+                    cfg = config.load(path, [f"dac.bits={bits}"])
+                except (config.ConfigError, ValueError) as exc:
+                    print(f"{Path(path).name} with dac.bits={bits}: refused: {exc}")
+                    continue
+                bench(cfg, f"{Path(path).name} dac.bits={bits}", Path(cache))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
