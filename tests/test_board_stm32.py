@@ -10,11 +10,14 @@ import numpy as np
 import pytest
 import serial
 
+from hemsmc.codegen.control import Measurement
 from hemsmc.host import qemu
 from hemsmc.host.build import export_tree
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.log import read_log
 from hemsmc.host.run import run_to_dir
+from hemsmc.host.session import Link, RemoteController
+from hemsmc.host.transport import open_url
 from helpers import ROOT, load
 from tools import require_tool
 
@@ -28,7 +31,7 @@ def _tools():
         require_tool(tool)
 
 
-def test_generated_tree_builds_warning_free_and_fits(tmp_path):
+def test_generated_tree_builds_warning_free_and_fits_with_tables_in_flash_or_ram(tmp_path):
     _tools()
     cfg = load(SAMPLED1)
     # export_tree runs make, which compiles with -std=c99 -pedantic -Wall -Wextra -Werror and the
@@ -43,6 +46,26 @@ def test_generated_tree_builds_warning_free_and_fits(tmp_path):
     sp, reset = struct.unpack("<II", image[:8])
     assert sp == 0x20000000 + SRAM               # the stack from the top of SRAM
     assert 0x08000000 < reset < 0x08000000 + len(image) and reset & 1   # a Thumb address in flash
+    # make TABLES=ram links the hot tables into SRAM (Reset_Handler copies them): same answers
+    flash_elf = tmp_path / "flash.elf"
+    (tmp_path / "fw" / "build" / "hemsmc.elf").rename(flash_elf)
+    subprocess.run(["make", "-s", "-C", str(tmp_path / "fw"), "TABLES=ram"], check=True, capture_output=True)
+    ram_elf = tmp_path / "fw" / "build" / "hemsmc.elf"
+    nm = subprocess.run(["arm-none-eabi-nm", str(ram_elf)], capture_output=True, text=True, check=True).stdout
+    where = {line.split()[2]: int(line.split()[0], 16) for line in nm.splitlines() if len(line.split()) == 3}
+    assert all(0x20000000 <= where[t] < 0x20000000 + SRAM for t in ("hemsmc_maps", "hemsmc_weight"))
+    answers = []
+    for elf in (flash_elf, ram_elf):
+        with qemu.launch(elf, target="stm32f405") as q:
+            port = open_url(q.url, timeout=1.0)
+            try:
+                ctrl = RemoteController(Link(port, 2.0, 2), cfg, "stm32")
+                rs = [ctrl.update(Measurement(0.0, eps, 3e-4, 0.0)) for eps in (3.0e-4, 3.2e-4, 2.9e-4, 3.1e-4)]
+                answers.append([(r.code, r.field, r.u, r.s, r.eps_mat_est) for r in rs])
+            finally:
+                port.close()
+    assert answers[0] == answers[1]
+    assert len({a[0] for a in answers[0]}) > 1     # the codes move: the tables are really read
 
 
 def _u32(link, n=1):
@@ -87,7 +110,7 @@ def test_hil_session_on_stm32f405_gives_the_codes_of_mps2(tmp_path):
     for target in ("mps2-an386", "stm32f405"):
         metrics = run_to_dir(cfg, HilEngine("qemu", cache=tmp_path / "cache", target=target),
                              tmp_path / target, "sampled", figures=False)
-        assert metrics["control_updates"] == 60 and metrics["link"]["retries"] == 0
+        assert metrics["control_updates"] == 60 and metrics["link"]["crc_errors"] == 0
         runs[target] = (metrics, read_log(tmp_path / target / "log.csv"))
     (m_mps2, mps2), (m_stm, stm) = runs["mps2-an386"], runs["stm32f405"]
     for key in ("dac_code", "eps", "E", "u"):

@@ -1,7 +1,10 @@
 # Firmware ELF and binary for the STM32F405 (QEMU: -M netduinoplus2):
-#   make [SRCS="app.c ..."] [INC="dir ..."] [OUT=build] [NAME=hemsmc] [EXTRA_CFLAGS=...] [HSE_HZ=8000000]
+#   make [SRCS="app.c ..."] [INC="dir ..."] [OUT=build] [NAME=hemsmc] [EXTRA_CFLAGS=...]
+#        [HSE_HZ=8000000] [TABLES=flash|ram]
 # SRCS are the sources besides the board's own (default: the board self-test); INC the include
 # directories they need (firmware/, for hal.h, is always there). HSE_HZ is the board's crystal.
+# TABLES: where the core's hot tables live: flash (default, through the ART accelerator) or ram
+# (copied to SRAM at start-up: no flash wait states; links only where they fit).
 
 BOARD := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 FIRMWARE := $(abspath $(BOARD)/../..)
@@ -12,6 +15,10 @@ EXTRA_CFLAGS ?= $(if $(filter $(BOARD)/board_test.c,$(SRCS)),-DHEMSMC_DAC_BITS=1
 OUT ?= build
 NAME ?= hemsmc
 HSE_HZ ?= 8000000
+TABLES ?= flash
+ifeq ($(filter flash ram,$(TABLES)),)
+$(error TABLES=$(TABLES): must be flash or ram)
+endif
 
 CC := arm-none-eabi-gcc
 OBJCOPY := arm-none-eabi-objcopy
@@ -24,7 +31,7 @@ CFLAGS := $(ARCH) -O2 -std=c99 -pedantic -Wall -Wextra -Werror \
 # Own start-up code, newlib-nano for libc/libm; nosys only stubs syscalls should something
 # pull one in (nothing here does).
 LDFLAGS := -nostartfiles --specs=nano.specs --specs=nosys.specs \
-           -T$(BOARD)/link.ld -Wl,--gc-sections -Wl,-Map=$(OUT)/$(NAME).map
+           -T$(BOARD)/link.ld -L$(BOARD)/tables-$(TABLES) -Wl,--gc-sections -Wl,-Map=$(OUT)/$(NAME).map
 LDLIBS := -lm
 
 ELF := $(OUT)/$(NAME).elf
@@ -37,7 +44,14 @@ all: $(BIN)
 
 # One compiler call for all sources: the firmware is small, and objects of equally named
 # sources from different directories cannot collide.
-$(ELF): $(ALL_SRCS) $(HEADERS) $(BOARD)/link.ld $(BOARD)/Makefile
+# A stamp names the TABLES of the last link, so that switching it relinks.
+STAMP := $(OUT)/.tables-$(TABLES)
+$(STAMP):
+	@mkdir -p $(OUT)
+	rm -f $(OUT)/.tables-*
+	touch $@
+
+$(ELF): $(ALL_SRCS) $(HEADERS) $(BOARD)/link.ld $(BOARD)/tables-$(TABLES)/tables.ld $(BOARD)/Makefile $(STAMP)
 	@mkdir -p $(OUT)
 	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(ALL_SRCS) $(LDLIBS)
 	$(SIZE) $@
@@ -47,4 +61,4 @@ $(BIN): $(ELF)
 	$(OBJCOPY) -O binary $< $@
 
 clean:
-	rm -f $(ELF) $(BIN) $(OUT)/$(NAME).map
+	rm -f $(ELF) $(BIN) $(OUT)/$(NAME).map $(OUT)/.tables-*

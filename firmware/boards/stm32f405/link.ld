@@ -5,7 +5,8 @@
  * Placement: code and the core's tables (const, .rodata) stay in flash, read through the ART
  * accelerator; .data, .bss (the core's workspace, the link buffers) and the stack in SRAM. CCM is
  * left unused: QEMU 7.2's netduinoplus2 does not map it (an access faults), and the same image
- * runs on QEMU and on the part. Why the tables stay in flash: bench/bench_stm32.py. */
+ * runs on QEMU and on the part. With make TABLES=ram the hot tables are copied to SRAM at start-up
+ * instead (tables-ram/tables.ld; where they fit): bench/bench_stm32.py gives the cycles of both. */
 MEMORY
 {
     FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 1024K
@@ -22,6 +23,16 @@ SECTIONS
     .isr_vector : {
         KEEP(*(.isr_vector))
     } > FLASH
+
+    /* Before .text, so that its patterns take those sections before .text's *(.rodata*) does. */
+    .ram_tables : {
+        . = ALIGN(4);
+        _stables = .;
+        INCLUDE tables.ld
+        . = ALIGN(4);
+        _etables = .;
+    } > RAM AT > FLASH
+    _sitables = LOADADDR(.ram_tables);
 
     .text : {
         *(.text*)

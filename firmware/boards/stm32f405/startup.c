@@ -11,7 +11,7 @@ typedef union {
     handler_t handler;
 } vector_t;
 
-extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack;
+extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _estack, _sitables, _stables, _etables;
 
 int main(void);
 
@@ -86,6 +86,10 @@ void Reset_Handler(void)
     SCB_VTOR = 0x08000000u;
 
     for (dst = &_sdata; dst < &_edata;) {
+        *dst++ = *src++;
+    }
+    /* the tables placed in SRAM by make TABLES=ram (none by default) */
+    for (src = &_sitables, dst = &_stables; dst < &_etables;) {
         *dst++ = *src++;
     }
     for (dst = &_sbss; dst < &_ebss;) {
