@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from hemsmc.codegen import config
-from hemsmc.host.build import BuildError, build
+from hemsmc.host.build import BuildError, build, export_tree
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.run import run_to_dir
 
@@ -51,12 +51,15 @@ def defines(header: Path) -> dict:
 
 
 def symbols(elf: Path) -> dict:
+    """name -> (address, size; 0 for a symbol without one)"""
     out = subprocess.run(["arm-none-eabi-nm", "-S", str(elf)], capture_output=True, text=True, check=True).stdout
     syms = {}
     for line in out.splitlines():
         parts = line.split()
         if len(parts) == 4:
             syms[parts[3]] = (int(parts[0], 16), int(parts[1], 16))
+        elif len(parts) == 3:
+            syms[parts[2]] = (int(parts[0], 16), 0)
     return syms
 
 
@@ -145,10 +148,23 @@ def bench(cfg, label: str, cache: Path) -> None:
         mx, mean = e[f"{where}_max"], e[f"{where}_mean"]
         print(f"  {name}: cycles per update max {mx:.0f}, mean {mean:.0f} = {mx / HCLK * 1e6:.1f} us max at "
               f"168 MHz ({100 * mx * 1e3 / HCLK:.1f} % of a 1 kHz period, {100 * mx * 1e4 / HCLK:.1f} % of 10 kHz)")
-    fits_ram = e["tables"] + image.report["size"]["ram"] + 16384 <= SRAM
-    print(f"  copying the tables to SRAM: {'possible' if fits_ram else 'impossible'} "
-          f"({e['tables']} table bytes + {image.report['size']['ram']} RAM + 16384 stack vs {SRAM}); "
-          f"flash costs {100 * (e['flash_max'] / e['ram_max'] - 1):.0f} % more cycles (worst case)")
+    print(f"  make TABLES=ram: {ram_link(cfg)}; tables in flash cost "
+          f"{100 * (e['flash_max'] / e['ram_max'] - 1):.0f} % more cycles (worst case)")
+
+
+def ram_link(cfg) -> str:
+    """Link the image with the hot tables in SRAM (make TABLES=ram): the SRAM it takes, or why not."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "fw"
+        export_tree(cfg, tree, "stm32f405")
+        proc = subprocess.run(["make", "-s", "-C", str(tree), "TABLES=ram"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            why = [l for l in (proc.stdout + proc.stderr).splitlines() if "overflow" in l or "STACK" in l]
+            return f"does not link ({why[0].strip() if why else 'see make output'})"
+        syms = symbols(tree / "build" / "hemsmc.elf")
+        used = syms["_ebss"][0] - 0x20000000 + 16384
+        return (f"links, the tables ({syms['_etables'][0] - syms['_stables'][0]} bytes) in SRAM: "
+                f"{used} of {SRAM} bytes with the stack ({100 * used / SRAM:.1f} %)")
 
 
 def main() -> None:

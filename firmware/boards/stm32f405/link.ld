@@ -35,6 +35,11 @@ SECTIONS
     _sitables = LOADADDR(.ram_tables);
 
     .text : {
+        /* The period maps on a flash line (128 bits): a node's six map reals (24 bytes, and the
+         * nodes of a row a multiple of 16 bytes apart) then take two lines of the ART D-cache,
+         * never three. */
+        . = ALIGN(16);
+        *(.rodata.hemsmc_maps)
         *(.text*)
         *(.rodata*)
         . = ALIGN(4);
