@@ -22,10 +22,10 @@ extern volatile uint32_t hemsmc_board_dac_code;
 static void put_u32(uint32_t v)
 {
     uint8_t out[4];
-    out[0] = (uint8_t)v;
-    out[1] = (uint8_t)(v >> 8);
-    out[2] = (uint8_t)(v >> 16);
-    out[3] = (uint8_t)(v >> 24);
+    int k;
+    for (k = 0; k < 4; ++k) {
+        out[k] = (uint8_t)(v >> (8 * k));
+    }
     hemsmc_hal_uart_write(out, sizeof out);
 }
 
