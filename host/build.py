@@ -208,7 +208,7 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
     shutil.copy2(FIRMWARE_DIR / "boards" / "cortex_m.h", out_dir / "boards" / "cortex_m.h")
     from . import qemu
     makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg),
-                                    machine=qemu.MACHINES[board][0], shift=qemu.DEFAULT_SHIFT)
+                                    machine=qemu.MACHINES[board].name, shift=qemu.DEFAULT_SHIFT)
     (out_dir / "Makefile").write_text(makefile)
     (out_dir / "hemsmc_config.toml").write_text(to_toml(cfg, f"The config this firmware was generated from "
                                                              f"(hash {cfg.hash()}); hemsmc hil --config it."))

@@ -121,7 +121,7 @@ class HilEngine:
             return {}
         if self.mode == "qemu":
             from . import qemu
-            clock_hz = qemu.MACHINES[self.target][1]
+            clock_hz = qemu.MACHINES[self.target].cpu_hz
             ins = [qemu.instructions_from_ticks(c, qemu.DEFAULT_SHIFT, clock_hz) for c in costs]
             return dict(update_instructions_mean=sum(ins) / len(ins), update_instructions_max=max(ins),
                         icount_shift=qemu.DEFAULT_SHIFT, qemu_target=self.target)

@@ -19,6 +19,7 @@ import socket
 import subprocess
 import tempfile
 import time
+import typing
 from collections.abc import Iterator, Sequence
 
 from .signals import die_with_parent
@@ -27,9 +28,16 @@ from .transport import stop_process
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
-# target -> (QEMU machine, the processor clock QEMU gives it, which the board's SysTick counts):
+
+
+class Machine(typing.NamedTuple):
+    name: str                 # QEMU -M
+    cpu_hz: float             # the processor clock QEMU gives it, which the board's SysTick counts
+    drops_early_input: bool   # its UART model drops bytes that arrive before the firmware enables it
+
+
 # netduinoplus2 runs its STM32F405 at a fixed 168 MHz (QEMU models no RCC).
-MACHINES = {"mps2-an386": (MACHINE, CPU_HZ), "stm32f405": ("netduinoplus2", 168e6)}
+MACHINES = {"mps2-an386": Machine(MACHINE, CPU_HZ, False), "stm32f405": Machine("netduinoplus2", 168e6, True)}
 DEFAULT_SHIFT = 0  # -icount shift of sessions: one instruction per ns, 40 instructions a tick
 
 
@@ -102,8 +110,12 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
         raise RuntimeError(f"{QEMU} not found on PATH")
     icount = [] if icount_shift is None else ["-icount", f"shift={int(icount_shift)},sleep=off"]
     port = _free_port()
-    command = [qemu, "-M", MACHINES[target][0], "-nographic", "-monitor", "none", *icount,
-               "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
+    machine = MACHINES[target]
+    # wait=on holds the guest until the first connection (the probe below): a UART model that
+    # drops early input would otherwise lose what a client sends while QEMU is still starting
+    wait = "on" if machine.drops_early_input else "off"
+    command = [qemu, "-M", machine.name, "-nographic", "-monitor", "none", *icount,
+               "-serial", f"tcp:127.0.0.1:{port},server=on,wait={wait},nodelay=on",
                "-kernel", str(elf_path), *extra_args]
     # QEMU's output goes to a file, not a pipe, so it can never block on a full pipe.
     with tempfile.TemporaryFile() as log:

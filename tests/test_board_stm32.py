@@ -88,7 +88,7 @@ def test_board_self_test_on_netduinoplus2(tmp_path):
         # SysTick counts QEMU's 168 MHz CPU clock, so ticks convert to instructions at that rate:
         # 1000 iterations of 6 instructions (as on mps2-an386). At another rate the count is off
         # by far more than this window (25 MHz would give 7x fewer).
-        assert 5_000 < qemu.instructions_from_ticks(ticks, 0, qemu.MACHINES["stm32f405"][1]) < 8_000
+        assert 5_000 < qemu.instructions_from_ticks(ticks, 0, qemu.MACHINES["stm32f405"].cpu_hz) < 8_000
         link.write(b"A")
         assert all(v <= 0xFFF for v in _u32(link, 2))    # 12-bit counts; the bounded EOC wait returns
         codes = []

@@ -28,7 +28,8 @@ def test_wheel_installs_only_the_hemsmc_namespace(wheel):
     dist_info = {t for t in tops if t.endswith(".dist-info")}
     assert tops - dist_info == {"hemsmc"} and len(dist_info) == 1, sorted(tops)
     for needed in ("hemsmc/__main__.py", "hemsmc/codegen/templates/hemsmc_core.c.j2", "hemsmc/firmware/main.c",
-                   "hemsmc/firmware/boards/mps2-an386/link.ld", "hemsmc/configs/paper_case1.toml",
+                   "hemsmc/firmware/boards/mps2-an386/link.ld", "hemsmc/firmware/boards/cortex_m.h",
+                   "hemsmc/firmware/boards/stm32f405/tables-ram/tables.ld", "hemsmc/configs/paper_case1.toml",
                    "hemsmc/configs/sampled_case1.toml"):
         assert needed in names, needed
     assert not any(n.startswith(("hemsmc/tests/", "hemsmc/bench/", "hemsmc/.ci/")) for n in names)

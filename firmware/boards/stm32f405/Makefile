@@ -36,8 +36,8 @@ LDLIBS := -lm
 
 ELF := $(OUT)/$(NAME).elf
 BIN := $(OUT)/$(NAME).bin
-ALL_SRCS := $(BOARD)/startup.c $(BOARD)/board.c $(SRCS)
-HEADERS := $(FIRMWARE)/hal.h $(wildcard $(addsuffix /*.h,$(INC)))
+ALL_SRCS := $(BOARD)/startup.c $(BOARD)/board.c $(FIRMWARE)/txq.c $(SRCS)
+HEADERS := $(FIRMWARE)/hal.h $(FIRMWARE)/txq.h $(FIRMWARE)/boards/cortex_m.h $(wildcard $(addsuffix /*.h,$(INC)))
 
 .PHONY: all clean
 all: $(BIN)

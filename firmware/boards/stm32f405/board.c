@@ -15,6 +15,7 @@
  * silicon never does: HSI is on and ready out of reset) and takes the clocks QEMU fixes: the CPU
  * and SysTick at 168 MHz, TIM2..5 at 48 MHz. */
 #include "hal.h"
+#include "txq.h"
 #ifndef HEMSMC_DAC_BITS /* the generated core's; the board self-test defines it */
 #include "hemsmc_config.h"
 #endif
@@ -167,12 +168,10 @@ volatile uint32_t hemsmc_board_clock_source;
 /* The last DAC code written, for a debugger or a test (QEMU does not model the DAC). */
 volatile uint32_t hemsmc_board_dac_code;
 
-/* Link buffers: single producer, single consumer, one side in the USART interrupt. A queue
- * holds SIZE - 1 bytes (one slot tells full from empty). */
-#define TX_SIZE 512u
-#define RX_SIZE 256u
-static uint8_t tx_buf[TX_SIZE], rx_buf[RX_SIZE];
-static volatile uint32_t tx_head, tx_tail, rx_head, rx_tail;
+/* Link queues (txq.h): transmit filled by the firmware and drained by the USART interrupt (or
+ * tx_pump); receive filled by the interrupt and emptied by hemsmc_hal_uart_read. */
+static uint8_t tx_storage[1024], rx_storage[256];
+static hemsmc_txq txq, rxq;
 /* Bytes lost: received while the receive queue was full (or overrun in the USART), and bytes
  * given to hemsmc_hal_uart_write beyond its free space. For a debugger. */
 volatile uint32_t hemsmc_board_rx_lost, hemsmc_board_tx_dropped;
@@ -279,6 +278,8 @@ static void gpio_init(void)
 
 static void uart_init(void)
 {
+    hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
+    hemsmc_txq_init(&rxq, rx_storage, sizeof rx_storage);
     RCC_APB2ENR |= RCC_APB2ENR_USART1;
     (void)RCC_APB2ENR;
     USART1_BRR = (pclk2_hz + HEMSMC_UART_BAUD / 2u) / HEMSMC_UART_BAUD; /* oversampling 16 */
@@ -326,21 +327,19 @@ void hemsmc_hal_init(void)
 
 /* ---- link ---- */
 
-/* Receive: the interrupt moves bytes from DR to the receive queue. */
+/* Receive: bytes move from DR to the receive queue (from the interrupt). */
 static void rx_take(void)
 {
     const uint32_t sr = USART1_SR;
     if (sr & (USART_SR_RXNE | USART_SR_ORE)) {
         const uint8_t byte = (uint8_t)USART1_DR; /* reading SR then DR also clears ORE */
-        const uint32_t next = (rx_head + 1u) % RX_SIZE;
         if (sr & USART_SR_ORE) {
             hemsmc_board_rx_lost++;
         }
-        if (next == rx_tail) {
+        if (hemsmc_txq_free(&rxq) == 0) {
             hemsmc_board_rx_lost++;
         } else {
-            rx_buf[rx_head] = byte;
-            rx_head = next;
+            hemsmc_txq_push(&rxq, &byte, 1);
         }
     }
 }
@@ -350,14 +349,16 @@ static void rx_take(void)
  * no TXE interrupt (its TXE is always set), so there everything leaves from here at once. */
 static void tx_pump(void)
 {
-    while (tx_tail != tx_head && (USART1_SR & USART_SR_TXE)) {
-        USART1_DR = tx_buf[tx_tail];
-        tx_tail = (tx_tail + 1u) % TX_SIZE;
+    const uint8_t *data;
+    size_t n = hemsmc_txq_peek(&txq, &data), k = 0;
+    while (k < n && (USART1_SR & USART_SR_TXE)) {
+        USART1_DR = data[k++];
     }
-    if (tx_tail == tx_head) {
+    hemsmc_txq_pop(&txq, k);
+    if (hemsmc_txq_used(&txq) == 0) {
         USART1_CR1 &= ~USART_CR1_TXEIE;
     } else {
-        USART1_CR1 |= USART_CR1_TXEIE;
+        USART1_CR1 |= USART_CR1_TXEIE; /* the rest (or the part past the ring's end) */
     }
 }
 
@@ -371,39 +372,34 @@ void USART1_IRQHandler(void)
 
 int hemsmc_hal_uart_read(uint8_t *byte)
 {
-    uint32_t tail = rx_tail;
-    if (tail == rx_head) {
+    const uint8_t *data;
+    if (hemsmc_txq_used(&rxq) == 0) {
         /* A byte whose interrupt was lost (a model that drops the line) is taken here. */
         const uint32_t primask = irq_save();
         rx_take();
         irq_restore(primask);
-        if (tail == rx_head) {
-            return 0;
-        }
     }
-    *byte = rx_buf[tail];
-    rx_tail = (tail + 1u) % RX_SIZE;
+    if (hemsmc_txq_peek(&rxq, &data) == 0) {
+        return 0;
+    }
+    *byte = data[0];
+    hemsmc_txq_pop(&rxq, 1);
     return 1;
 }
 
 size_t hemsmc_hal_uart_tx_free(void)
 {
-    return (size_t)((tx_tail + TX_SIZE - tx_head - 1u) % TX_SIZE);
+    return hemsmc_txq_free(&txq);
 }
 
 void hemsmc_hal_uart_write(const uint8_t *buf, size_t n)
 {
-    const size_t room = hemsmc_hal_uart_tx_free();
-    uint32_t head = tx_head, primask;
-    if (n > room) {
-        hemsmc_board_tx_dropped += (uint32_t)(n - room);
-        n = room;
+    uint32_t primask;
+    if (n > hemsmc_txq_free(&txq)) {
+        hemsmc_board_tx_dropped += (uint32_t)n; /* the contract is n <= free: nothing is queued */
+        return;
     }
-    while (n--) {
-        tx_buf[head] = *buf++;
-        head = (head + 1u) % TX_SIZE;
-    }
-    tx_head = head;
+    hemsmc_txq_push(&txq, buf, n);
     primask = irq_save();
     tx_pump();
     irq_restore(primask);
