@@ -29,6 +29,9 @@
 #define HEMSMC_UART_BAUD 115200u /* the config's link.baud of a real port */
 #endif
 
+#if HSE_HZ < 4000000u || HSE_HZ > 26000000u || HSE_HZ % 1000000u != 0
+#error "HSE_HZ: the crystal must be 4 .. 26 MHz, a whole number of MHz"
+#endif
 #if HEMSMC_DAC_BITS > 12
 #error "the STM32F405 DAC has 12 bits: dac.bits must be <= 12"
 #endif
