@@ -160,7 +160,7 @@ def ram_link(cfg) -> str:
         proc = subprocess.run(["make", "-s", "-C", str(tree), "TABLES=ram"], capture_output=True, text=True)
         if proc.returncode != 0:
             why = [l for l in (proc.stdout + proc.stderr).splitlines() if "overflow" in l or "STACK" in l]
-            return f"does not link ({why[0].strip() if why else 'see make output'})"
+            return f"does not link ({why[0].split('ld: ')[-1].strip() if why else 'see make output'})"
         syms = symbols(tree / "build" / "hemsmc.elf")
         used = syms["_ebss"][0] - 0x20000000 + 16384
         return (f"links, the tables ({syms['_etables'][0] - syms['_stables'][0]} bytes) in SRAM: "
