@@ -33,11 +33,14 @@ CPU_HZ = 25e6  # mps2 processor clock, which SysTick counts
 class Machine(typing.NamedTuple):
     name: str                 # QEMU -M
     cpu_hz: float             # the processor clock QEMU gives it, which the board's SysTick counts
-    drops_early_input: bool   # its UART model drops bytes that arrive before the firmware enables it
+    boot_s: float             # wait after QEMU listens, before a client may send (see launch)
 
 
-# netduinoplus2 runs its STM32F405 at a fixed 168 MHz (QEMU models no RCC).
-MACHINES = {"mps2-an386": Machine(MACHINE, CPU_HZ, False), "stm32f405": Machine("netduinoplus2", 168e6, True)}
+# netduinoplus2 runs its STM32F405 at a fixed 168 MHz (QEMU models no RCC). Its USART model drops
+# bytes that arrive before the firmware enables it, and QEMU listens before the guest has run that
+# far (a HELLO sent at once was lost in half the launches on a loaded host; after 0.3 s, in none):
+# launch waits boot_s. mps2's UART model holds early bytes until the firmware reads them.
+MACHINES = {"mps2-an386": Machine(MACHINE, CPU_HZ, 0.0), "stm32f405": Machine("netduinoplus2", 168e6, 0.3)}
 DEFAULT_SHIFT = 0  # -icount shift of sessions: one instruction per ns, 40 instructions a tick
 
 
@@ -111,11 +114,8 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
     icount = [] if icount_shift is None else ["-icount", f"shift={int(icount_shift)},sleep=off"]
     port = _free_port()
     machine = MACHINES[target]
-    # wait=on holds the guest until the first connection (the probe below): a UART model that
-    # drops early input would otherwise lose what a client sends while QEMU is still starting
-    wait = "on" if machine.drops_early_input else "off"
     command = [qemu, "-M", machine.name, "-nographic", "-monitor", "none", *icount,
-               "-serial", f"tcp:127.0.0.1:{port},server=on,wait={wait},nodelay=on",
+               "-serial", f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
                "-kernel", str(elf_path), *extra_args]
     # QEMU's output goes to a file, not a pipe, so it can never block on a full pipe.
     with tempfile.TemporaryFile() as log:
@@ -124,6 +124,7 @@ def launch(elf_path, icount_shift: int | None = DEFAULT_SHIFT, extra_args: Seque
         try:
             listening = _wait_listening(process, port, timeout)
             if listening:
+                time.sleep(machine.boot_s)
                 yield QemuProcess(f"socket://127.0.0.1:{port}", process, command)
                 return
         finally:
