@@ -42,40 +42,53 @@ static uint32_t get_u32(void)
     return v;
 }
 
+static void answer(uint8_t command)
+{
+    int i;
+    uint32_t start, rate, span, first;
+    switch (command) {
+    case 'M':
+        start = hemsmc_hal_ticks();
+        for (i = 0; i < LOOP_ITERATIONS; i++) {
+            acc = acc * 0.999f + 0.5f;
+        }
+        put_u32(hemsmc_hal_ticks() - start);
+        break;
+    case 'T':
+        rate = get_u32();
+        span = hemsmc_hal_tick_hz() / 50u;
+        control_ticks = 0;
+        start = hemsmc_hal_ticks();
+        hemsmc_hal_control_timer_start(rate);
+        while (hemsmc_hal_ticks() - start < span) {
+        }
+        hemsmc_hal_control_timer_stop();
+        put_u32(control_ticks);
+        put_u32(hemsmc_hal_tick_hz());
+        break;
+    case 'A':
+        first = hemsmc_hal_strain_read();
+        put_u32(first);
+        put_u32(hemsmc_hal_strain_read());
+        break;
+    case 'D':
+        hemsmc_hal_dac_write(get_u32());
+        put_u32(hemsmc_board_dac_code);
+        break;
+    default:
+        hemsmc_hal_uart_write(&command, 1);
+        break;
+    }
+}
+
 int main(void)
 {
     uint8_t byte;
     hemsmc_hal_init();
     for (;;) {
         hemsmc_hal_poll();
-        if (!hemsmc_hal_uart_read(&byte)) {
-            continue;
-        }
-        if (byte == 'M') {
-            const uint32_t start = hemsmc_hal_ticks();
-            int i;
-            for (i = 0; i < LOOP_ITERATIONS; i++) {
-                acc = acc * 0.999f + 0.5f;
-            }
-            put_u32(hemsmc_hal_ticks() - start);
-        } else if (byte == 'T') {
-            const uint32_t rate = get_u32(), span = hemsmc_hal_tick_hz() / 50u, start = hemsmc_hal_ticks();
-            control_ticks = 0;
-            hemsmc_hal_control_timer_start(rate);
-            while (hemsmc_hal_ticks() - start < span) {
-            }
-            hemsmc_hal_control_timer_stop();
-            put_u32(control_ticks);
-            put_u32(hemsmc_hal_tick_hz());
-        } else if (byte == 'A') {
-            const uint32_t a = hemsmc_hal_strain_read();
-            put_u32(a);
-            put_u32(hemsmc_hal_strain_read());
-        } else if (byte == 'D') {
-            hemsmc_hal_dac_write(get_u32());
-            put_u32(hemsmc_board_dac_code);
-        } else {
-            hemsmc_hal_uart_write(&byte, 1);
+        if (hemsmc_hal_uart_read(&byte)) {
+            answer(byte);
         }
     }
 }
