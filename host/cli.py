@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--port", metavar="URL",
                        help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
-    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
+    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU (board: --target)")
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
     _add_faults(p)
     p.add_argument("--target", choices=("mps2-an386", "stm32f405"), default="mps2-an386",
