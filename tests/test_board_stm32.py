@@ -1,9 +1,12 @@
 """The STM32F405 board: its generated tree builds warning-free and fits the part, its self-test
 answers on QEMU's netduinoplus2 (UART, FPU, SysTick rate, ADC, DAC writes), and a HIL session on it
 gives the same codes as on mps2-an386."""
+import json
+import os
 import re
 import struct
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -106,10 +109,17 @@ def test_board_self_test_on_netduinoplus2(tmp_path):
 def test_hil_session_on_stm32f405_gives_the_codes_of_mps2(tmp_path):
     _tools()
     cfg = load(SAMPLED1, "simulation.steps=600")      # 60 updates
+    mps2 = run_to_dir(cfg, HilEngine("qemu", cache=tmp_path / "cache"), tmp_path / "mps2-an386", "sampled",
+                      figures=False)
+    # the same session on the STM32F405 image, through the command line
+    r = subprocess.run([sys.executable, "-m", "hemsmc", "hil", "--qemu", "--target", "stm32f405", "--config",
+                        str(SAMPLED1), "--set", "simulation.steps=600", "--out", str(tmp_path / "stm32f405"),
+                        "--no-figures"], capture_output=True, text=True,
+                       env=dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache")))
+    assert r.returncode == 0, r.stderr
+    stm32 = json.loads((tmp_path / "stm32f405" / "metrics.json").read_text())
     runs = {}
-    for target in ("mps2-an386", "stm32f405"):
-        metrics = run_to_dir(cfg, HilEngine("qemu", cache=tmp_path / "cache", target=target),
-                             tmp_path / target, "sampled", figures=False)
+    for target, metrics in (("mps2-an386", mps2), ("stm32f405", stm32)):
         assert metrics["control_updates"] == 60 and metrics["link"]["crc_errors"] == 0
         runs[target] = (metrics, read_log(tmp_path / target / "log.csv"))
     (m_mps2, mps2), (m_stm, stm) = runs["mps2-an386"], runs["stm32f405"]
