@@ -90,7 +90,7 @@ class HilEngine:
             if qemu.find_qemu() is None:
                 raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
             with ExitStack() as stack:
-                with phase(f"{self.name}: QEMU {qemu.MACHINES[self.target][0]} start"):
+                with phase(f"{self.name}: QEMU {qemu.MACHINES[self.target].name} start"):
                     q = stack.enter_context(qemu.launch(self.image.binary, target=self.target))
                     port = open_url(q.url, cfg.link.baud, cfg.link.timeout)
                 stack.callback(port.close)
