@@ -95,9 +95,16 @@ class Actuator:
 
 @dataclass(frozen=True)
 class Dac:
+    """An m-bit converter and its output stage: codes 0 .. 2^bits - 1, field = field_min + code * step.
+
+    mapping 'reference': step = (field_max - field_min) / 2^bits, the converter's full scale is its
+    reference, never reached (top code = field_max - step; a bipolar range has code 2^(bits-1) at
+    the mid field exactly). 'endpoints': step = (field_max - field_min) / (2^bits - 1), the output
+    stage trimmed so that the top code gives field_max."""
     bits: int = _num(1, 16, integer=True)
     field_min: float = _num(-1e8, 1e8, unit="V/m")    # beyond the breakdown field of any PZT
     field_max: float = _num(-1e8, 1e8, unit="V/m")
+    mapping: str = _choice("reference", "endpoints")
 
 
 @dataclass(frozen=True)
@@ -162,10 +169,13 @@ class Poling:
 
 @dataclass(frozen=True)
 class Firmware:
-    """The generated core: real type, reduced quadrature (n_Fc = 0: chosen for `accuracy`), budgets."""
+    """The generated core: real type, reduced quadrature (n_Fc = 0: chosen for `accuracy`), the
+    effective-field spacing of its period maps (a power-of-two number of DAC codes, at most
+    map_spacing; codes in between blend the two neighbouring maps' results), budgets."""
     real: str = _choice("float", "double")
     accuracy: float = _num(0.0, 0.1, lo_open=True)
     n_Fc: int = _num(0, 512, integer=True)
+    map_spacing: float = _num(0.0, 1e9, lo_open=True, unit="V/m")
     flash_budget: int = _num(1024, 1 << 30, integer=True, unit="bytes")
     ram_budget: int = _num(1024, 1 << 30, integer=True, unit="bytes")
 
@@ -232,8 +242,9 @@ class Config:
         return act.area / (s * act.length * act.damping)
 
     @property
-    def dac_levels(self) -> int:
-        return 2 ** self.dac.bits + 1
+    def dac_codes(self) -> int:
+        """Codes of the m-bit DAC, 0 .. 2^m - 1."""
+        return 2 ** self.dac.bits
 
     def hash(self) -> str:
         """sha256 of the canonical JSON of every validated value (hex, 64 chars)."""
@@ -345,9 +356,6 @@ def _cross_checks(cfg: Config) -> None:
     if not dac.field_min <= cfg.link.safe_field <= dac.field_max:
         raise ConfigError(f"link.safe_field = {cfg.link.safe_field!r}: must lie in the DAC range "
                           f"[{dac.field_min:g}, {dac.field_max:g}] V/m")
-    if cfg.firmware.n_Fc % q.points_per_panel:
-        raise ConfigError(f"firmware.n_Fc = {cfg.firmware.n_Fc}: must be 0 (choose) or a multiple of "
-                          f"quadrature.points_per_panel ({q.points_per_panel})")
     sim = cfg.simulation
     if sim.steps % sim.control_period:
         raise ConfigError(f"simulation.steps = {sim.steps}: must be a multiple of simulation.control_period "
@@ -411,19 +419,28 @@ def _realtime_checks(cfg: Config) -> None:
                           f"the host refills the buffer from the telemetry, one row every decimation periods")
 
 
-def dac_field(cfg: Config, code):
-    """Field of DAC code(s) 0..2^m: uniform on [field_min, field_max]  [V/m]."""
+def dac_step(cfg: Config) -> float:
+    """Field of one DAC code step (the output stage's gain), per dac.mapping  [V/m]."""
     n = 2 ** cfg.dac.bits
-    return cfg.dac.field_min + (cfg.dac.field_max - cfg.dac.field_min) * (code / n)
+    return (cfg.dac.field_max - cfg.dac.field_min) / (n if cfg.dac.mapping == "reference" else n - 1)
+
+
+def dac_field(cfg: Config, code):
+    """Field of DAC code(s) 0 .. 2^m - 1: field_min + code * step  [V/m]."""
+    return cfg.dac.field_min + code * dac_step(cfg)
+
+
+def dac_code_of(cfg: Config, field: float) -> int:
+    """The code nearest to `field`, clamped to 0 .. 2^m - 1."""
+    return min(max(int(round((field - cfg.dac.field_min) / dac_step(cfg))), 0), 2 ** cfg.dac.bits - 1)
 
 
 def dac_code_range(cfg: Config) -> tuple[int, int]:
-    """DAC codes inside the inverse's search range (inclusive)."""
-    n = 2 ** cfg.dac.bits
-    span = cfg.dac.field_max - cfg.dac.field_min
-    lo = math.ceil((cfg.inverse.search_min - cfg.dac.field_min) / span * n - 1e-9)
-    hi = math.floor((cfg.inverse.search_max - cfg.dac.field_min) / span * n + 1e-9)
-    return lo, hi
+    """DAC codes inside the inverse's search range (inclusive), within 0 .. 2^m - 1."""
+    step, top = dac_step(cfg), 2 ** cfg.dac.bits - 1
+    lo = math.ceil((cfg.inverse.search_min - cfg.dac.field_min) / step - 1e-9)
+    hi = math.floor((cfg.inverse.search_max - cfg.dac.field_min) / step + 1e-9)
+    return min(max(lo, 0), top), min(max(hi, 0), top)
 
 
 def to_dict(cfg: Config) -> dict:

@@ -125,15 +125,20 @@ class ReferenceController:
     def __init__(self, cfg: Config, model: PeriodModel | None = None):
         self.params = LawParams.from_config(cfg)
         self.model = model if model is not None else HemPeriod(inverse_model(cfg), cfg)
-        self.inverse = BisectionInverse(self.model, cfg)
+        # the core's twin brings its own search, warm-started at the last committed code
+        self.warm = hasattr(self.model, "solve")
+        self.inverse = self.model if self.warm else BisectionInverse(self.model, cfg)
+        self.code = self.model.t.start_code if self.warm else None
         self.state: PhaseFractions = self.model.initial_state()
         self.law_state = LawState()
 
     def update(self, m: Measurement, commit: bool = True) -> Response:
         u, s, law_state = law_update(self.params, self.law_state, m)
-        res = self.inverse.solve(self.state, u)
+        res = self.inverse.solve(self.state, u, self.code) if self.warm else self.inverse.solve(self.state, u)
         if commit:
             self.state, self.law_state = res.state, law_state
+            if self.warm:
+                self.code = res.code
         return Response(res.code, res.field, u, s, res.eps_mat, res.evaluations)
 
     def close(self) -> None:

@@ -79,7 +79,7 @@ def plant_context(cfg: Config) -> dict:
     n = model.nodes
     return dict(n=n.count, n_Fc=n.Fc_axis.size, n_EI=n.EI_axis.size, Fc=n.Fc, EI=n.E_I, weight=n.weight,
                 init_plus=init.x_plus, init_minus=init.x_minus,
-                dac_field=dac_field(cfg, np.arange(cfg.dac_levels)),
+                dac_field=dac_field(cfg, np.arange(cfg.dac_codes)),
                 slope=slope, offset=offset, gamma=cfg.material.gamma, tau=cfg.material.tau,
                 h=cfg.simulation.h, a=cfg.a, b=cfg.b, strain=strain_coefficients(cfg.material),
                 fp_max_iter=cfg.simulation.fixed_point_max_iter, fp_tol=cfg.simulation.fixed_point_tol)
@@ -107,7 +107,7 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     t = tables if tables is not None else choose_core_tables(cfg)
     h = cfg.hash()
     ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
-               dac_levels=cfg.dac_levels, t=t, real=real, real_size=real_size,
+               dac_codes=cfg.dac_codes, dac_mapping=cfg.dac.mapping, t=t, real=real, real_size=real_size,
                control_period=cfg.simulation.control_period,
                safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=cfg.reference)
     names = CORE_FILES + REALTIME_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
@@ -124,7 +124,8 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     report = dict(config_hash=h, real=real, dac_bits=cfg.dac.bits, n_Fc=t.n_Fc, n_EI=t.n_EI,
                   n_nodes=t.n_nodes, ei_stride_levels=t.stride, n_grid=t.n_grid,
                   forward_error=t.forward_error, accuracy=cfg.firmware.accuracy,
-                  study=[dict(n_Fc=n, forward_error=e) for n, e in t.study],
+                  study=[dict(n_Fc=n, n_EI=j, forward_error=e) for n, j, e in t.study],
+                  map_pitch_codes=t.pitch, code_range=[t.code_lo, t.code_hi], start_code=t.start_code,
                   flash_bytes=t.flash_bytes(real_size), ram_bytes=t.ram_bytes(real_size),
                   max_trials=t.max_trials)
     if vplant:

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-from .config import Config
+from .config import Config, dac_field
 from .control import Measurement, Response
 from .model import Actuator, HemModel, plant_model, prepared_state
 
@@ -92,8 +92,10 @@ def run(cfg: Config, controller: Controller, on_row: Callable[[dict], None],
             stats.control_updates += 1
             stats.inverse_evaluations += resp.evaluations
             stats.update_cost.append(resp.cost)
-        eps, eps_mat = plant.advance(resp.field)
-        on_row(dict(t=t_next, eps_ref=reference_strain(cfg, t_next)[0], eps=eps, E=resp.field,
+        # the plant gets what the DAC makes of the code, whatever the controller reports as its field
+        E = float(dac_field(cfg, resp.code))
+        eps, eps_mat = plant.advance(E)
+        on_row(dict(t=t_next, eps_ref=reference_strain(cfg, t_next)[0], eps=eps, E=E,
                     dac_code=resp.code, u=resp.u, inv_err=eps_mat - resp.u, s=resp.s))
         if progress:
             progress(k + 1, sim.steps)
@@ -115,21 +117,21 @@ def _implicit_update(cfg: Config, controller: Controller, plant: Plant, t_next: 
     ref = reference_strain(cfg, t_next)
     eps_j = plant.eps
     iterates = []                      # (residual, eps_j) per iterate
-    first_seen = {}                    # field -> index of the iterate that picked it
+    first_seen = {}                    # code -> index of the iterate that picked it
     kept = None
     for j in range(sim.fixed_point_max_iter):
         stats.fixed_point_iterations += 1
         trial = controller.update(Measurement(t_next, eps_j, *ref), commit=False)
-        eps_next = plant.peek(trial.field)[0]
+        eps_next = plant.peek(float(dac_field(cfg, trial.code)))[0]
         iterates.append((abs(eps_next - eps_j), eps_j))
         if iterates[-1][0] <= sim.fixed_point_tol:
             kept = iterates[-1]
             break
-        if trial.field in first_seen:
+        if trial.code in first_seen:
             stats.fixed_point_cycles += 1
-            kept = min(iterates[first_seen[trial.field] + 1:], key=lambda it: it[0])
+            kept = min(iterates[first_seen[trial.code] + 1:], key=lambda it: it[0])
             break
-        first_seen[trial.field] = j
+        first_seen[trial.code] = j
         eps_j = eps_next
     else:
         stats.fixed_point_cap_hits += 1

@@ -15,48 +15,60 @@ against it, and it is checked against the HEM reference.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import Config, ConfigError, dac_code_range, dac_field
+from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step
 from .control import LawParams
 from .convergence import first_meeting, test_excitation
 from .inverse import HemPeriod
 from .model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
                     plant_model, prepared_state, strain_coefficients, strain_from_fractions,
                     transition_rates)
-from .quadrature import EI_limit, Fc_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
+from .quadrature import EI_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
 
-FC_CANDIDATES = (4, 8, 12, 16, 20, 24, 32, 40, 48)
-
-
-def dac_step(cfg: Config) -> float:
-    return (cfg.dac.field_max - cfg.dac.field_min) / 2 ** cfg.dac.bits
+FC_CANDIDATES = (4, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48)
+EI_FACTORS = (2, 1)            # E_I node spacing in narrowest mixture widths
 
 
-def ei_grid(cfg: Config) -> tuple[int, int]:
-    """(stride in DAC levels, J): E_I nodes at j * stride * dE for |j| <= J, spacing <= the narrowest
-    mixture width, so the trapezoid rule resolves every component."""
+def ei_grid(cfg: Config, factor: int = 1) -> tuple[int, int]:
+    """(stride in DAC codes, J): E_I nodes at j * stride * dE for |j| <= J, spacing <= `factor` times
+    the narrowest mixture width (factor 1: the trapezoid rule resolves every component)."""
     dens = perturbed_densities(cfg)
-    narrowest = min(dens.EI_scales) * dens.sigma_I
+    narrowest = factor * min(dens.EI_scales) * dens.sigma_I
     step = dac_step(cfg)
     stride = max(1, int(narrowest // step))
     J = max(1, int(EI_limit(dens, cfg.quadrature) // (stride * step)))
     return stride, J
 
 
-def core_nodes(cfg: Config, n_Fc: int) -> tuple[Nodes, np.ndarray]:
-    """The core's quadrature on the inverse model's densities, and each node's E_I offset in levels."""
+def map_pitch(cfg: Config, stride: int) -> int:
+    """Codes between two tabulated effective fields: the largest power of two dividing the E_I stride
+    whose grid is at least as fine as firmware.map_spacing (1: a map for every code)."""
+    pitch = 1
+    while stride % (2 * pitch) == 0 and 2 * pitch * dac_step(cfg) <= cfg.firmware.map_spacing * (1 + 1e-12):
+        pitch *= 2
+    return pitch
+
+
+def core_nodes(cfg: Config, n_Fc: int, ei_factor: int = 1) -> tuple[Nodes, np.ndarray]:
+    """The core's quadrature on the inverse model's densities, and each node's E_I offset in codes.
+    Fc: one Gauss-Legendre panel in ln Fc over median * exp(+-Fc_max_sigmas * sigma_c), where the
+    lognormal mass is (a uniform rule in Fc spends a third of its nodes below the mass);
+    E_I: the uniform grid of ei_grid."""
     dens, quad = perturbed_densities(cfg), cfg.quadrature
-    stride, J = ei_grid(cfg)
+    stride, J = ei_grid(cfg, ei_factor)
     offsets = stride * np.arange(-J, J + 1)
     EI = offsets * dac_step(cfg)
     wE = np.full(EI.size, offsets[1] - offsets[0], dtype=float)
     wE[[0, -1]] *= 0.5
     wE = wE * normal_mixture(EI, dens.sigma_I, dens.EI_scales, dens.EI_weights)
-    Fc, wF = composite_gauss_legendre(0.0, Fc_limit(dens, quad), n_Fc, quad.points_per_panel)
+    half = quad.Fc_max_sigmas * dens.sigma_c
+    u, wu = composite_gauss_legendre(math.log(dens.Fc_median) - half, math.log(dens.Fc_median) + half, n_Fc, n_Fc)
+    Fc, wF = np.exp(u), wu * np.exp(u)                     # dFc = Fc d(ln Fc)
     wF = wF * lognormal_mixture(Fc, dens.Fc_median, dens.sigma_c, dens.Fc_scales, dens.Fc_weights)
     wE, wF = wE / wE.sum(), wF / wF.sum()
     nodes = Nodes(Fc=np.repeat(Fc, EI.size), E_I=np.tile(EI, n_Fc), weight=np.outer(wF, wE).ravel(),
@@ -66,24 +78,32 @@ def core_nodes(cfg: Config, n_Fc: int) -> tuple[Nodes, np.ndarray]:
 
 @dataclass(frozen=True)
 class CoreTables:
-    """Everything the core needs; arrays in double (the renderer narrows them for a float build)."""
+    """Everything the core needs; arrays in double (the renderer narrows them for a float build).
+
+    The period maps are tabulated every `pitch` codes of effective field (E_I offsets are whole
+    multiples of it). Grid point k is the code code_lo + k * pitch; a code between two grid points
+    takes the blend (1 - f) y_k + f y_k+1 of the two period results, f = its fraction of the cell."""
     n_Fc: int
     n_EI: int
-    stride: int
-    grid_min: int                 # effective index of maps[:, 0]
+    stride: int                   # E_I node spacing, codes
+    pitch: int                    # map grid spacing, codes (divides stride)
+    grid_min: int                 # effective code of maps[:, 0]
     maps: np.ndarray              # (n_Fc, n_grid, 6): M11 M12 M21 M22 c1 c2 over one control period
-    ei_offsets: np.ndarray        # (n_EI,) E_I offsets in DAC levels
+    ei_offsets: np.ndarray        # (n_EI,) E_I offsets in DAC codes
     weight: np.ndarray            # (n_Fc * n_EI,) density weights, Fc-major
     init_plus: np.ndarray         # poled initial state of the inverse model
     init_minus: np.ndarray
-    dac_field: np.ndarray         # (2^m + 1,) field of each code  [V/m]
-    code_lo: int
+    field_min: float              # field of code 0  [V/m]
+    step: float                   # field per code  [V/m]
+    code_top: int                 # 2^m - 1
+    code_lo: int                  # search range of the inverse (code_hi - code_lo a multiple of pitch)
     code_hi: int
     strain: dict                  # K0 KA KB D0 DA DB
     law: LawParams
     tolerance: float
     safe_code: int
-    forward_error: float = math.nan   # measured against the plant (choose_core_quadrature)
+    start_code: int = 0           # warm start of the first update
+    forward_error: float = math.nan   # measured against the plant (choose_core_tables)
     study: list = field(default_factory=list)
 
     @property
@@ -95,56 +115,105 @@ class CoreTables:
         return self.maps.shape[1]
 
     @property
+    def n_cells(self) -> int:
+        return (self.code_hi - self.code_lo) // self.pitch
+
+    @property
     def max_trials(self) -> int:
-        return math.ceil(math.log2(self.code_hi - self.code_lo + 2))
+        """Bound on the period passes of one search: the first, a doubling walk to the bracket,
+        bisection inside it."""
+        bits = max(1, math.ceil(math.log2(self.n_cells)))
+        return 2 * bits + 2
+
+    def field_of(self, code):
+        return self.field_min + code * self.step
 
     def flash_bytes(self, real_size: int) -> int:
-        reals = self.maps.size + self.weight.size + self.init_plus.size * 2 + self.dac_field.size
+        reals = self.maps.size + self.weight.size + self.init_plus.size * 2
         return reals * real_size + self.ei_offsets.size * 2
 
     def ram_bytes(self, real_size: int) -> int:
-        """Three phase-fraction buffers (state, best trial, current trial) plus the law state."""
-        return 3 * 2 * self.n_nodes * real_size + 16 * 8
+        """Four phase-fraction buffers (state, lower and upper bracket, trial) plus the law state."""
+        return 4 * 2 * self.n_nodes * real_size + 16 * 8
 
 
 def safe_code(cfg: Config) -> int:
-    return int(round((cfg.link.safe_field - cfg.dac.field_min) / dac_step(cfg)))
+    return dac_code_of(cfg, cfg.link.safe_field)
 
 
-def build_core_tables(cfg: Config, n_Fc: int) -> CoreTables:
-    nodes, offsets = core_nodes(cfg, n_Fc)
+def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1) -> CoreTables:
+    nodes, offsets = core_nodes(cfg, n_Fc, ei_factor)
     code_lo, code_hi = dac_code_range(cfg)
+    pitch = map_pitch(cfg, int(offsets[1] - offsets[0]))
+    code_hi = code_lo + (code_hi - code_lo) // pitch * pitch
     J = (offsets.size - 1) // 2
     stride = int(offsets[1] - offsets[0])
     grid_min = code_lo - J * stride
-    g = np.arange(grid_min, code_hi + J * stride + 1)
-    E_eff = cfg.dac.field_min + g * dac_step(cfg)
+    g = np.arange(grid_min, code_hi + J * stride + 1, pitch)
+    E_eff = dac_field(cfg, g)
     h, n = cfg.simulation.h, cfg.simulation.control_period
     maps = np.empty((n_Fc, g.size, 6))
     for i, Fc in enumerate(nodes.Fc_axis):
         M, c = map_power(*implicit_euler_map(transition_rates(cfg.material, E_eff, np.full(g.size, Fc)), h), n)
         maps[i] = np.stack([*M, *c], axis=1)
     init = prepared_state(HemModel(cfg.material, nodes), cfg)
-    return CoreTables(n_Fc=n_Fc, n_EI=offsets.size, stride=stride, grid_min=int(grid_min), maps=maps,
-                      ei_offsets=offsets.astype(int), weight=nodes.weight, init_plus=init.x_plus,
-                      init_minus=init.x_minus, dac_field=dac_field(cfg, np.arange(2 ** cfg.dac.bits + 1)),
-                      code_lo=code_lo, code_hi=code_hi, strain=strain_coefficients(cfg.material),
-                      law=LawParams.from_config(cfg), tolerance=cfg.inverse.tolerance,
-                      safe_code=safe_code(cfg))
+    t = CoreTables(n_Fc=n_Fc, n_EI=offsets.size, stride=stride, pitch=pitch, grid_min=int(grid_min), maps=maps,
+                   ei_offsets=offsets.astype(int), weight=nodes.weight, init_plus=init.x_plus,
+                   init_minus=init.x_minus, field_min=cfg.dac.field_min, step=dac_step(cfg),
+                   code_top=2 ** cfg.dac.bits - 1, code_lo=code_lo, code_hi=code_hi,
+                   strain=strain_coefficients(cfg.material), law=LawParams.from_config(cfg),
+                   tolerance=cfg.inverse.tolerance, safe_code=safe_code(cfg), start_code=code_lo)
+    # the first update starts where the poled model meets the reference's initial strain
+    twin = TableModel(t)
+    first = twin.solve(twin.initial_state(), reference_offset(cfg), code_lo)
+    return dataclasses.replace(t, start_code=first.code)
+
+
+def reference_offset(cfg: Config) -> float:
+    r = cfg.reference
+    return r.offset + r.amplitude * math.sin(0.0)
+
+
+def _eps(k: dict, A: float, B: float, E: float) -> float:
+    """eps_mat from the sums, in the operation order of the C core."""
+    return k["K0"] + k["KA"] * A + k["KB"] * B + E * (k["D0"] + k["DA"] * A + k["DB"] * B)
 
 
 class TableModel:
-    """numpy twin of the C core's inverse model (a PeriodModel)."""
+    """numpy twin of the C core's inverse model (a PeriodModel) and of its search (solve)."""
 
     def __init__(self, t: CoreTables):
         self.t = t
         self.fc_index = np.repeat(np.arange(t.n_Fc), t.n_EI)
-        self.offset = np.tile(t.ei_offsets, t.n_Fc) - t.grid_min
+        self.row = np.tile((t.ei_offsets - t.ei_offsets[0]) // t.pitch, t.n_Fc)
+
+    # --- one period pass at grid point k (code code_lo + k * pitch) --------------------------
+    def pass_at(self, state: PhaseFractions, k: int) -> tuple[PhaseFractions, float, float]:
+        m = self.t.maps[self.fc_index, k + self.row]
+        xp, xm = state.x_plus, state.x_minus
+        y = PhaseFractions(m[:, 0] * xp + (m[:, 1] * xm + m[:, 4]), m[:, 2] * xp + (m[:, 3] * xm + m[:, 5]))
+        return y, float(np.dot(self.t.weight, y.x_plus)), float(np.dot(self.t.weight, y.x_minus))
+
+    def cell(self, code: int) -> tuple[int, int]:
+        return divmod(int(code) - self.t.code_lo, self.t.pitch)
+
+    def _blend(self, lo, hi, r: int):
+        """(state, A, B) at fraction r / pitch between two passes."""
+        (yl, Al, Bl), (yh, Ah, Bh) = lo, hi
+        f = r / self.t.pitch
+        y = PhaseFractions(yl.x_plus + f * (yh.x_plus - yl.x_plus), yl.x_minus + f * (yh.x_minus - yl.x_minus))
+        return y, Al + f * (Ah - Al), Bl + f * (Bh - Bl)
+
+    def advance_eps(self, state: PhaseFractions, code: int) -> tuple[PhaseFractions, float]:
+        """The state one period on at `code` and its eps_mat (hemsmc_advance)."""
+        k, r = self.cell(code)
+        y = self.pass_at(state, k)
+        if r:
+            y = self._blend(y, self.pass_at(state, k + 1), r)
+        return y[0], _eps(self.t.strain, y[1], y[2], self.t.field_of(code))
 
     def advance(self, state: PhaseFractions, code: int) -> PhaseFractions:
-        m = self.t.maps[self.fc_index, code + self.offset]
-        xp, xm = state.x_plus, state.x_minus
-        return PhaseFractions(m[:, 0] * xp + m[:, 1] * xm + m[:, 4], m[:, 2] * xp + m[:, 3] * xm + m[:, 5])
+        return self.advance_eps(state, code)[0]
 
     def strain(self, state: PhaseFractions, E: float) -> float:
         return strain_from_fractions(self.t.strain, self.t.weight, state, E)
@@ -152,19 +221,96 @@ class TableModel:
     def initial_state(self) -> PhaseFractions:
         return PhaseFractions(self.t.init_plus.copy(), self.t.init_minus.copy())
 
+    # --- the search ------------------------------------------------------------------------
+    def solve(self, state: PhaseFractions, target: float, start: int):
+        """The code whose eps_mat is nearest to `target`, as the C core finds it: period passes at
+        grid points from the cell of `start`, a doubling walk until the target is bracketed,
+        bisection to one cell, then the code inside the cell from the blended sums (no more passes)."""
+        from .inverse import InverseResult
+        t, k_eps = self.t, self.t.strain
+        K, G = t.n_cells, t.pitch
+        passes = 0
 
-def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray) -> float:
+        def grid(k):
+            nonlocal passes
+            passes += 1
+            y = self.pass_at(state, k)
+            return y, _eps(k_eps, y[1], y[2], t.field_of(t.code_lo + k * G))
+
+        k0 = min(max((int(start) - t.code_lo) // G, 0), K)
+        low = high = None                      # (k, pass, eps) with eps <= target / eps > target
+        y, e = grid(k0)
+        if e <= target:
+            low = (k0, y, e)
+        else:
+            high = (k0, y, e)
+        step = 1
+        while low is None or high is None:
+            if high is None:
+                if low[0] == K:
+                    break
+                k = min(low[0] + step, K)
+            else:
+                if high[0] == 0:
+                    break
+                k = max(high[0] - step, 0)
+            y, e = grid(k)
+            if e <= target:
+                low = (k, y, e)
+            else:
+                high = (k, y, e)
+            step *= 2
+        while low is not None and high is not None and high[0] - low[0] > 1:
+            k = (low[0] + high[0]) // 2
+            y, e = grid(k)
+            if e <= target:
+                low = (k, y, e)
+            else:
+                high = (k, y, e)
+        if high is None:                        # every code below the target: the top of the range
+            code, (y, _, _), e = t.code_lo + low[0] * G, low[1], low[2]
+        elif low is None:                       # every code above it: the bottom
+            code, (y, _, _), e = t.code_lo + high[0] * G, high[1], high[2]
+        else:                                   # inside the cell: bisection on the blended sums
+            base = t.code_lo + low[0] * G
+            r_lo, r_hi, e_lo, e_hi = 0, G, low[2], high[2]
+            while r_hi - r_lo > 1:
+                r = (r_lo + r_hi) // 2
+                A, B = self._sums(low[1], high[1], r)
+                e = _eps(k_eps, A, B, t.field_of(base + r))
+                if e <= target:
+                    r_lo, e_lo = r, e
+                else:
+                    r_hi, e_hi = r, e
+            r, e = (r_lo, e_lo) if target - e_lo <= e_hi - target else (r_hi, e_hi)
+            code = base + r
+            if r == 0:
+                y = low[1][0]
+            elif r == G:
+                y = high[1][0]
+            else:
+                y = self._blend(low[1], high[1], r)[0]
+        return InverseResult(int(code), float(t.field_of(code)), float(e), y, passes)
+
+    def _sums(self, lo, hi, r: int) -> tuple[float, float]:
+        f = r / self.t.pitch
+        return lo[1] + f * (hi[1] - lo[1]), lo[2] + f * (hi[2] - lo[2])
+
+
+def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray,
+                       plant_state: PhaseFractions | None = None) -> float:
     """max |eps_mat(core) - eps_mat(plant)| / max |eps_mat(plant)| over a code sequence, one period per code,
     both from their prepared states. The plant here has the inverse model's densities, so this is
     quadrature error only."""
     core = TableModel(tables)
     ref = HemPeriod(plant, cfg)
-    s_core, s_ref = core.initial_state(), ref.initial_state()
+    s_core, s_ref = core.initial_state(), plant_state if plant_state is not None else ref.initial_state()
     err, scale = 0.0, 0.0
-    for code in codes:
-        E = float(tables.dac_field[code])
-        s_core, s_ref = core.advance(s_core, int(code)), ref.advance(s_ref, int(code))
-        a, b = core.strain(s_core, E), ref.strain(s_ref, E)
+    for code in np.clip(codes, tables.code_lo, tables.code_hi):
+        E = float(tables.field_of(code))
+        s_core, a = core.advance_eps(s_core, int(code))
+        s_ref = ref.advance(s_ref, int(code))
+        b = ref.strain(s_ref, E)
         err, scale = max(err, abs(a - b)), max(scale, abs(b))
     return err / scale
 
@@ -177,29 +323,45 @@ def study_codes(cfg: Config, cycles: int = 2) -> np.ndarray:
     return np.round(lo + (hi - lo) * sweep).astype(int)
 
 
+def core_candidates(cfg: Config) -> list[tuple[int, int]]:
+    """(n_Fc, E_I spacing factor) pairs of the study, fewest nodes first; an explicit firmware.n_Fc
+    is taken on the fine E_I grid."""
+    if cfg.firmware.n_Fc:
+        return [(cfg.firmware.n_Fc, 1)]
+    pairs = [(n, f) for n in FC_CANDIDATES for f in EI_FACTORS]
+    return sorted(pairs, key=lambda p: (p[0] * (2 * ei_grid(cfg, p[1])[1] + 1), p[0]))
+
+
 def choose_core_tables(cfg: Config) -> CoreTables:
-    """The core's tables at firmware.n_Fc, or the fewest Fc nodes meeting firmware.accuracy; checked
-    against the flash and RAM budgets."""
+    """The core's tables at firmware.n_Fc, or the fewest nodes meeting firmware.accuracy; checked
+    against the flash and RAM budgets. The same config gives the same tables (kept per process)."""
+    return _choose_core_tables(cfg.hash(), cfg)
+
+
+@functools.lru_cache(maxsize=16)
+def _choose_core_tables(_key: str, cfg: Config) -> CoreTables:
     ref_cfg = cfg.replace(densities=perturbed_densities(cfg),
                           inverse=dataclasses.replace(cfg.inverse, Fc_median_error=0.0, sigma_c_error=0.0,
                                                       sigma_I_error=0.0))
     plant = plant_model(ref_cfg)
+    plant_state = prepared_state(plant, ref_cfg)
     codes = study_codes(cfg)
-    ppp = cfg.quadrature.points_per_panel
-    candidates = [cfg.firmware.n_Fc] if cfg.firmware.n_Fc else [n for n in FC_CANDIDATES if n % ppp == 0]
+    candidates = core_candidates(cfg)
     built = {}
 
-    def error_of(n):
-        built[n] = build_core_tables(cfg, n)
-        return core_forward_error(cfg, built[n], plant, codes)
+    def error_of(pair):
+        built[pair] = build_core_tables(cfg, *pair)
+        return core_forward_error(cfg, built[pair], plant, codes, plant_state)
 
     # an explicit firmware.n_Fc is taken whatever its error (reported)
-    n, study = first_meeting(candidates, error_of, math.inf if cfg.firmware.n_Fc else cfg.firmware.accuracy)
-    if n is None:
+    pair, study = first_meeting(candidates, error_of, math.inf if cfg.firmware.n_Fc else cfg.firmware.accuracy)
+    if pair is None:
         raise ConfigError(f"firmware.accuracy = {cfg.firmware.accuracy:g}: not met by up to "
-                          f"{candidates[-1]} Fc nodes (best {min(e for _, e in study):.3g}); "
+                          f"{candidates[-1][0]} Fc nodes (best {min(e for _, e in study):.3g}); "
                           f"allowed: a larger accuracy or an explicit firmware.n_Fc")
-    tables = dataclasses.replace(built[n], forward_error=study[-1][1], study=study)
+    t = built[pair]
+    tables = dataclasses.replace(t, forward_error=study[-1][1],
+                                 study=[(b.n_Fc, b.n_EI, e) for (p, e) in study for b in [built[p]]])
     real = 4 if cfg.firmware.real == "float" else 8
     check_budgets(cfg, tables, real)
     return tables
@@ -210,7 +372,7 @@ def check_budgets(cfg: Config, tables: CoreTables, real_size: int) -> None:
     if flash > cfg.firmware.flash_budget:
         raise ConfigError(f"firmware.flash_budget = {cfg.firmware.flash_budget}: the core's tables need "
                           f"{flash} bytes ({tables.n_Fc} x {tables.n_grid} period maps at dac.bits = "
-                          f"{cfg.dac.bits}); allowed: >= {flash}, or fewer nodes / DAC bits")
+                          f"{cfg.dac.bits}); allowed: >= {flash}, or fewer nodes / a wider firmware.map_spacing")
     if ram > cfg.firmware.ram_budget:
         raise ConfigError(f"firmware.ram_budget = {cfg.firmware.ram_budget}: the workspace needs {ram} bytes "
-                          f"({tables.n_nodes} nodes x 3 buffers); allowed: >= {ram}")
+                          f"({tables.n_nodes} nodes x 4 buffers); allowed: >= {ram}")

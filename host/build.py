@@ -3,8 +3,9 @@
 Targets: ``host`` (the system cc; a POSIX process that speaks the protocol on
 stdin/stdout and carries the simulated plant for native closed-loop runs) and
 ``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M4F image for QEMU). The cache key
-covers the config hash, the real type, the target, the compiler and every
-template and firmware source, so a change to any of them rebuilds.
+covers the config hash, the real type, the target, the compiler, every
+template, the generator's Python modules and every firmware source, so a change
+to any of them (a change in how the tables are computed too) rebuilds.
 """
 from __future__ import annotations
 
@@ -75,10 +76,14 @@ def frame_max(cfg: Config) -> int:
 
 
 def _sources_digest() -> str:
+    """Everything a build is made of besides the config: the templates, the generator's Python (how
+    the tables are computed) and the firmware sources."""
     h = hashlib.sha256()
-    for path in sorted(list(render.TEMPLATES.glob("*.j2")) + list(FIRMWARE_DIR.rglob("*.[ch]"))
+    codegen = render.TEMPLATES.parent
+    for path in sorted(list(render.TEMPLATES.glob("*.j2")) + list(codegen.glob("*.py"))
+                       + list(FIRMWARE_DIR.rglob("*.[ch]"))
                        + list(FIRMWARE_DIR.rglob("Makefile")) + list(FIRMWARE_DIR.rglob("*.ld"))):
-        h.update(path.name.encode())
+        h.update(str(path.relative_to(codegen.parent)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 

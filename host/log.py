@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hemsmc.codegen.config import Config
+from hemsmc.codegen.config import Config, dac_step
 from hemsmc.codegen.simulate import LOG_COLUMNS, RunStats
 
 
@@ -73,8 +73,7 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
 
 def dac_half_level_strain(cfg: Config) -> float:
     """Strain of half a DAC level on the poled material, d+ dE / 2 * (-b/a): the tracking floor."""
-    step = (cfg.dac.field_max - cfg.dac.field_min) / 2 ** cfg.dac.bits
-    return 0.5 * abs(cfg.material.d[0]) * step * (-cfg.b / cfg.a)
+    return 0.5 * abs(cfg.material.d[0]) * dac_step(cfg) * (-cfg.b / cfg.a)
 
 
 def compute_metrics(cfg: Config, log: dict[str, np.ndarray], stats: RunStats | None,

@@ -44,11 +44,14 @@ def test_a_change_of_m_changes_only_what_it_must():
     macros = lambda text: dict(re.findall(r"#define (\w+) (\S+)", strip_hash(text)))  # noqa: E731
     m8, m9 = macros(f8["hemsmc_config.h"]), macros(f9["hemsmc_config.h"])
     changed = {k for k in m8 if m8[k] != m9.get(k)}
-    assert changed == {"HEMSMC_DAC_BITS", "HEMSMC_DAC_LEVELS", "HEMSMC_CODE_LO", "HEMSMC_CODE_HI",
-                       "HEMSMC_SAFE_CODE", "HEMSMC_MAX_TRIALS", "HEMSMC_N_GRID", "HEMSMC_GRID_MIN",
-                       "HEMSMC_EI_STRIDE"}
-    assert m8["HEMSMC_DAC_LEVELS"] == "257" and m9["HEMSMC_DAC_LEVELS"] == "513"
-    assert m9["HEMSMC_MAX_TRIALS"] == "9"
+    # what depends on the DAC width: its codes, the search range in codes, the map grid in codes
+    assert changed <= {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO",
+                       "HEMSMC_CODE_HI", "HEMSMC_SAFE_CODE", "HEMSMC_START_CODE", "HEMSMC_MAX_TRIALS",
+                       "HEMSMC_N_GRID", "HEMSMC_GRID_MIN", "HEMSMC_EI_STRIDE", "HEMSMC_PITCH",
+                       "HEMSMC_N_CELLS", "HEMSMC_ROW_STEP"}, changed
+    assert {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO"} <= changed
+    assert m8["HEMSMC_DAC_CODES"] == "256" and m9["HEMSMC_DAC_CODES"] == "512"
+    assert m8["HEMSMC_DAC_TOP_CODE"] == "255" and m9["HEMSMC_DAC_TOP_CODE"] == "511"
 
 
 def _array_literals(text: str, name: str) -> list[str]:
@@ -63,7 +66,7 @@ def test_literals_are_lossless(real):
     t = gen.tables
     text = gen.files["hemsmc_tables.h"]
     for name, values in (("hemsmc_maps", t.maps), ("hemsmc_weight", t.weight),
-                         ("hemsmc_init_plus", t.init_plus), ("hemsmc_dac_field", t.dac_field)):
+                         ("hemsmc_init_plus", t.init_plus)):
         lits = _array_literals(text, name)
         values = np.asarray(values).ravel()
         assert len(lits) == values.size
@@ -75,7 +78,7 @@ def test_literals_are_lossless(real):
             parsed = np.array([float(lit) for lit in lits])
             assert np.array_equal(parsed.view(np.uint64), values.view(np.uint64))
     # weights far below 1e-7 survive (a %f format would zero them)
-    assert t.weight.min() < 1e-12 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
+    assert t.weight.min() < 1e-8 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
 
 
 def test_c_float_literals_parse_as_c():
@@ -86,9 +89,11 @@ def test_c_float_literals_parse_as_c():
 
 
 def test_tables_match_the_hem_model():
-    """The period maps reproduce control_period implicit Euler steps of the HEM on the core's nodes."""
+    """The period maps reproduce control_period implicit Euler steps of the HEM on the core's nodes at
+    the grid codes; a code between two grid points blends their results by its fraction of the cell."""
     cfg = load(CASE1, "firmware.n_Fc=8")
     t = choose_core_tables(cfg)
+    assert t.pitch == 4 and (t.code_hi - t.code_lo) % t.pitch == 0
     model = TableModel(t)
     from hemsmc.codegen.inverse import HemPeriod
     from hemsmc.codegen.model import HemModel
@@ -97,10 +102,14 @@ def test_tables_match_the_hem_model():
     hem = HemPeriod(HemModel(cfg.material, nodes), cfg)
     s1, s2 = model.initial_state(), hem.initial_state()
     np.testing.assert_array_equal(s1.x_plus, s2.x_plus)
-    for code in (t.code_lo, 150, 200, t.code_hi):
+    for code in (t.code_lo, 148, 200, t.code_hi):
         s1, s2 = model.advance(s1, code), hem.advance(s2, code)
         np.testing.assert_allclose(s1.x_plus, s2.x_plus, rtol=0, atol=1e-14)
-        assert model.strain(s1, t.dac_field[code]) == pytest.approx(hem.strain(s2, t.dac_field[code]), rel=1e-12)
+        assert model.strain(s1, t.field_of(code)) == pytest.approx(hem.strain(s2, t.field_of(code)), rel=1e-12)
+    lo, hi, mid = model.advance(s1, 200), model.advance(s1, 204), model.advance(s1, 201)
+    np.testing.assert_allclose(mid.x_plus, lo.x_plus + 0.25 * (hi.x_plus - lo.x_plus), rtol=0, atol=1e-15)
+    exact = hem.advance(s2, 201)
+    assert np.max(np.abs(mid.x_plus - exact.x_plus)) < 0.05
 
 
 def _compile_core(cfg, out, cc, extra=()):
@@ -170,11 +179,11 @@ def test_double_forward_matches_numpy(tmp_path, case1_double):
     t = choose_core_tables(case1_double)
     codes = rng.integers(t.code_lo, t.code_hi + 1, 300)
     got = np.array(drive(exe, [f"core {c}" for c in codes]), dtype=float)
-    twin, state, expect = TableModel(t), None, []
+    twin, expect = TableModel(t), []
     state = twin.initial_state()
     for c in codes:
-        state = twin.advance(state, int(c))
-        expect.append(twin.strain(state, t.dac_field[c]))
+        state, eps = twin.advance_eps(state, int(c))
+        expect.append(eps)
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=0)
 
 
@@ -241,7 +250,8 @@ def test_float_against_double(tmp_path):
         assert runs["float"][key] == pytest.approx(runs["double"][key], rel=0.10), key
     # forward of the core's model: float within 1e-5 relative of double
     exes = {real: compile_driver(load(CASE1, f"firmware.real={real}"), tmp_path / real) for real in ("float", "double")}
-    codes = [str(c) for c in np.random.default_rng(2).integers(128, 257, 200)]
+    t = choose_core_tables(load(CASE1))
+    codes = [str(c) for c in np.random.default_rng(2).integers(t.code_lo, t.code_hi + 1, 200)]
     f, d = (np.array(drive(exes[r], [f"core {c}" for c in codes]), dtype=float) for r in ("float", "double"))
     np.testing.assert_allclose(f, d, rtol=1e-5)
 

@@ -31,7 +31,7 @@ def test_hash_is_stable_and_sensitive():
 def test_override_parses_toml_values_and_bare_words():
     cfg = load(CASE1, "dac.bits=10", "controller.law=discrete", "poling.enabled=false")
     assert cfg.dac.bits == 10 and cfg.controller.law == "discrete" and cfg.poling.enabled is False
-    assert cfg.dac_levels == 1025
+    assert cfg.dac_codes == 1024
 
 
 @pytest.mark.parametrize("override, words", [
