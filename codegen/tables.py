@@ -120,10 +120,10 @@ class CoreTables:
 
     @property
     def max_trials(self) -> int:
-        """Bound on the period passes of one search: the first, a doubling walk to the bracket,
-        bisection inside it."""
+        """Bound on the period passes of one search: the first, a walk of steps 1, 1, 2, 4, ... to the
+        bracket, bisection inside it."""
         bits = max(1, math.ceil(math.log2(self.n_cells)))
-        return 2 * bits + 2
+        return 2 * bits + 3
 
     def field_of(self, code):
         return self.field_min + code * self.step
@@ -224,7 +224,8 @@ class TableModel:
     # --- the search ------------------------------------------------------------------------
     def solve(self, state: PhaseFractions, target: float, start: int):
         """The code whose eps_mat is nearest to `target`, as the C core finds it: period passes at
-        grid points from the cell of `start`, a doubling walk until the target is bracketed,
+        grid points from the cell of `start`, a walk of steps 1, 1, 2, 4, ... cells until the target is
+        bracketed,
         bisection to one cell, then the code inside the cell from the blended sums (no more passes)."""
         from .inverse import InverseResult
         t, k_eps = self.t, self.t.strain
@@ -244,7 +245,7 @@ class TableModel:
             low = (k0, y, e)
         else:
             high = (k0, y, e)
-        step = 1
+        step, walked = 1, 0
         while low is None or high is None:
             if high is None:
                 if low[0] == K:
@@ -259,7 +260,9 @@ class TableModel:
                 low = (k, y, e)
             else:
                 high = (k, y, e)
-            step *= 2
+            walked += 1
+            if walked >= 2:                    # steps 1, 1, 2, 4, ...: a move of one cell costs one pass
+                step *= 2
         while low is not None and high is not None and high[0] - low[0] > 1:
             k = (low[0] + high[0]) // 2
             y, e = grid(k)

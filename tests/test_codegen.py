@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen import render
+from hemsmc.codegen.config import dac_code_of, dac_field, dac_step
 from hemsmc.codegen.control import Measurement, ReferenceController
 from hemsmc.codegen.model import plant_model, prepared_state
 from hemsmc.codegen.simulate import run
@@ -13,11 +14,12 @@ from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.build import BuildError, build, warning_flags
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.session import TargetLost
-from helpers import CASE1, CASE2, load
+from helpers import CASE1, CASE2, ROOT, load
 from native import compile_driver, drive, generate_to, have
 from tools import require_tool
 
 DOUBLE = ("firmware.real=double",)
+ROOT_CONFIGS = ROOT / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -187,11 +189,14 @@ def test_double_forward_matches_numpy(tmp_path, case1_double):
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("law", ["paper", "discrete"])
-def test_double_inverse_picks_the_same_code(tmp_path, case1_double, law):
-    cfg = load(CASE1, *DOUBLE, f"controller.law={law}")
+@pytest.mark.parametrize("law, bits", [("paper", 8), ("discrete", 8), ("discrete", 12)])
+def test_double_inverse_picks_the_same_code(tmp_path, law, bits):
+    """The C search against its numpy twin, code for code and pass for pass: random measurements
+    make it walk far and near from the last committed code; uncommitted updates must not move it."""
+    cfg = load(CASE1, *DOUBLE, f"controller.law={law}", f"dac.bits={bits}")
     exe = compile_driver(cfg, tmp_path)
-    twin = ReferenceController(cfg, TableModel(choose_core_tables(cfg)))
+    tables = choose_core_tables(cfg)
+    twin = ReferenceController(cfg, TableModel(tables))
     rng = np.random.default_rng(7)
     lines, expect = [], []
     for k in range(120):
@@ -200,10 +205,69 @@ def test_double_inverse_picks_the_same_code(tmp_path, case1_double, law):
         commit = bool(k % 3)
         lines.append(f"update {m.eps!r} {m.eps_ref!r} {m.eps_ref_dot!r} {int(commit)}")
         expect.append(twin.update(m, commit))
+    blended = 0
     for line, r in zip(drive(exe, lines), expect):
         code, field, u, s, est, ev = line.split()
         assert int(code) == r.code and int(ev) == r.evaluations
         assert float(u) == pytest.approx(r.u, rel=1e-12) and float(est) == pytest.approx(r.eps_mat_est, rel=1e-12)
+        assert float(field) == dac_field(cfg, int(code))           # the core's field of a code is the config's
+        assert 1 <= int(ev) <= tables.max_trials
+        blended += (int(code) - tables.code_lo) % tables.pitch != 0
+    assert blended > 0 or tables.pitch == 1        # codes between grid points were exercised
+
+
+def test_search_finds_the_nearest_code_within_its_bound():
+    """From every start cell, for targets across and beyond the range: the code the twin's search
+    keeps is the nearest of all codes of the range, in at most max_trials passes."""
+    cfg = load(CASE1, "firmware.n_Fc=4")
+    t = choose_core_tables(cfg)
+    twin = TableModel(t)
+    state = twin.initial_state()
+    codes = np.arange(t.code_lo, t.code_hi + 1)
+    table = np.array([twin.advance_eps(state, int(c))[1] for c in codes])
+    assert np.all(np.diff(table) > 0)
+    targets = np.concatenate([[table[0] - 1e-4, table[-1] + 1e-4],
+                              np.random.default_rng(1).uniform(table[0], table[-1], 12)])
+    for start in range(t.code_lo, t.code_hi + 1, t.pitch):
+        for target in targets:
+            res = twin.solve(state, float(target), start)
+            assert res.evaluations <= t.max_trials
+            assert abs(table[res.code - t.code_lo] - target) == pytest.approx(np.min(np.abs(table - target)),
+                                                                              rel=1e-9, abs=1e-15)
+            assert res.eps_mat == pytest.approx(table[res.code - t.code_lo], rel=1e-12)
+
+
+@pytest.mark.parametrize("bits, mapping", [(8, "reference"), (12, "reference"), (8, "endpoints")])
+def test_dac_codes_agree_across_core_plant_and_simulation(bits, mapping):
+    """An m-bit DAC: codes 0 .. 2^m - 1 in the core's header, the host plant's field table and the
+    config; the safe code and the field of every code are the same in all three."""
+    cfg = load(CASE1, f"dac.bits={bits}", f"dac.mapping={mapping}", "firmware.n_Fc=4")
+    files = render.generate(cfg).files
+    macros = dict(re.findall(r"#define (\w+) (\S+)", files["hemsmc_config.h"]))
+    top = 2 ** bits - 1
+    assert int(macros["HEMSMC_DAC_CODES"]) == top + 1 and int(macros["HEMSMC_DAC_TOP_CODE"]) == top
+    assert int(macros["HEMSMC_SAFE_CODE"]) == dac_code_of(cfg, cfg.link.safe_field)
+    assert 0 <= int(macros["HEMSMC_CODE_LO"]) < int(macros["HEMSMC_CODE_HI"]) <= top
+    plant = [float(x) for x in _array_literals(files["hemsmc_plant.c"], "plant_dac_field")]
+    assert len(plant) == top + 1
+    np.testing.assert_array_equal(plant, dac_field(cfg, np.arange(top + 1)))
+    step = float(re.search(r"HEMSMC_DAC_STEP = ([^;f]+)f?;", files["hemsmc_tables.h"]).group(1))
+    field_min = float(re.search(r"HEMSMC_FIELD_MIN = ([^;f]+)f?;", files["hemsmc_tables.h"]).group(1))
+    assert field_min == cfg.dac.field_min and step == pytest.approx(dac_step(cfg), rel=1e-7)
+    span = cfg.dac.field_max - cfg.dac.field_min
+    assert dac_field(cfg, top) == pytest.approx(cfg.dac.field_max - (span / 2 ** bits if mapping == "reference" else 0))
+
+
+def test_m12_fits_the_budgets(tmp_path):
+    """m = 12: tables within 768 KiB of flash, workspace within 96 KiB of RAM less the stack; the MCU
+    image too."""
+    cfg = load(ROOT_CONFIGS / "sampled12_case1.toml")
+    t = choose_core_tables(cfg)
+    assert t.flash_bytes(4) <= cfg.firmware.flash_budget <= 768 * 1024
+    assert t.ram_bytes(4) <= cfg.firmware.ram_budget <= 96 * 1024 - 16 * 1024
+    require_tool("arm-none-eabi-gcc")
+    size = build(cfg, "mps2-an386", tmp_path).report["size"]
+    assert size["flash"] <= 768 * 1024 and size["ram"] + 16 * 1024 <= 96 * 1024, size
 
 
 def test_core_rejects_bad_input(tmp_path, case1_double):

@@ -86,7 +86,32 @@ def test_unknown_and_missing_keys(tmp_path):
 
 
 def test_dac_code_range_matches_search_range():
+    """m-bit codes 0 .. 2^m - 1; 'reference': step span/2^m, code 2^(m-1) at 0 V/m, the top code one
+    step short of field_max; 'endpoints': step span/(2^m - 1), the top code at field_max."""
     cfg = load()
+    assert config.dac_step(cfg) == 15625.0 and cfg.dac_codes == 256
     lo, hi = config.dac_code_range(cfg)
-    assert (lo, hi) == (128, 256)
-    assert config.dac_field(cfg, lo) == 0.0 and config.dac_field(cfg, hi) == 2e6
+    assert (lo, hi) == (128, 255)
+    assert config.dac_field(cfg, lo) == 0.0 and config.dac_field(cfg, hi) == 2e6 - 15625.0
+    assert config.dac_code_of(cfg, 0.0) == 128 and config.dac_code_of(cfg, 2e6) == 255
+    assert config.dac_code_of(cfg, -5e6) == 0
+    ends = load(CASE1, "dac.mapping=endpoints")
+    assert config.dac_field(ends, 0) == -2e6 and config.dac_field(ends, 255) == pytest.approx(2e6, rel=1e-15)
+    assert config.dac_code_range(ends) == (128, 255)
+    with pytest.raises(ConfigError, match=r"dac.mapping = 'linear': must be one of 'reference', 'endpoints'"):
+        load(CASE1, "dac.mapping=linear")
+
+
+def test_every_shipped_config_loads_with_the_dac_keys():
+    shipped = sorted(CASE1.parent.glob("*.toml"))
+    names = {p.name for p in shipped}
+    assert {"sampled12_case1.toml", "fast12_case1.toml"} <= names
+    for path in shipped:
+        cfg = config.load(path)
+        assert cfg.dac.mapping in ("reference", "endpoints") and cfg.firmware.map_spacing > 0
+    fast = config.load(CASE1.parent / "fast12_case1.toml")
+    assert fast.dac.bits == 12 and fast.controller.law == "discrete"
+    assert fast.simulation.h * fast.simulation.control_period == pytest.approx(1e-4)
+    assert fast.simulation.steps // fast.simulation.control_period == 5000
+    s12 = config.load(CASE1.parent / "sampled12_case1.toml")
+    assert s12.dac.bits == 12 and s12.simulation.h * s12.simulation.control_period == pytest.approx(1e-3)
