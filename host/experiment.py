@@ -47,9 +47,18 @@ class FloorVariant:
     sections: dict              # section -> {key: value}, as for Config.replace
 
 
+# 10 kHz: control period 0.1 ms, 5 plant steps of 20 us (enough, see configs/fast12_case1.toml),
+# over the paper's 0.5 s
+FAST_SIMULATION = dict(h=2e-5, control_period=5, steps=25000)
+
+
 def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
-    """The floor study's rows: one per DAC width (append variants for other control rates etc.)."""
-    return [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
+    """The floor study's rows: one per DAC width (append variants for other control rates etc.),
+    and the widest once more at 10 kHz."""
+    rows = [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
+    widest = max(floor_bits)
+    return rows + [FloorVariant(f"m = {widest}, 10 kHz", f"floor_m{widest}_10kHz",
+                                dict(dac=dict(bits=widest), simulation=FAST_SIMULATION))]
 
 
 def reference_motion_floor(cfg: Config) -> float:
