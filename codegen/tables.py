@@ -1,16 +1,19 @@
-"""What the generated C needs, precomputed: quadrature, per-period phase maps, DAC levels, constants.
+"""What the generated C needs, precomputed: quadrature, per-period phase maps, DAC codes, constants.
 
 The firmware core's inverse model uses a reduced quadrature built so that no
-exponential is left in the control loop: Fc on a composite Gauss-Legendre rule,
-E_I on a uniform grid whose spacing is a whole number of DAC levels (trapezoid
-weights). A trial DAC code c then meets node (i, j) at the effective field
-index g = c + j * stride, so the affine map of one whole control period
-(implicit Euler, `control_period` substeps, field held) is tabulated per
-(Fc node i, effective index g). A trial is then six loads and four
-multiply-adds per node.
+exponential is left in the control loop: Fc on one Gauss-Legendre panel in ln Fc
+(where the lognormal mass is), E_I on a uniform grid whose spacing is a whole
+number of DAC codes (trapezoid weights). The affine map of one whole control
+period (implicit Euler, `control_period` substeps, field held) is tabulated per
+(Fc node i, effective field) on a grid every `pitch` codes, a power of two that
+divides the E_I spacing: at a grid code c node (i, j) meets the map row of
+c + offset_j, so a pass over the nodes is six loads and six multiply-adds per
+node. A code between two grid points takes the blend of the two passes'
+results by its fraction of the cell, so once the search has bracketed the
+target between two grid points the code inside the cell costs no further pass.
 
-:class:`TableModel` is the numpy twin of the C core; the generated C is checked
-against it, and it is checked against the HEM reference.
+:class:`TableModel` is the numpy twin of the C core (model and search); the
+generated C is checked against it, and it is checked against the HEM reference.
 """
 from __future__ import annotations
 
@@ -205,7 +208,8 @@ class TableModel:
         return y, Al + f * (Ah - Al), Bl + f * (Bh - Bl)
 
     def advance_eps(self, state: PhaseFractions, code: int) -> tuple[PhaseFractions, float]:
-        """The state one period on at `code` and its eps_mat (hemsmc_advance)."""
+        """The state one period on at `code` (clamped to the search range) and its eps_mat (hemsmc_advance)."""
+        code = min(max(int(code), self.t.code_lo), self.t.code_hi)
         k, r = self.cell(code)
         y = self.pass_at(state, k)
         if r:

@@ -110,9 +110,10 @@ def cmd_generate(args) -> int:
         print(f"generated {len(paths)} files in {args.out} (config {r['config_hash'][:12]}, {r['real']}, "
               f"m = {r['dac_bits']})")
     print(f"core quadrature: {r['n_Fc']} Fc x {r['n_EI']} E_I nodes (E_I every {r['ei_stride_levels']} DAC "
-          f"levels), forward error {r['forward_error']:.3g} (accuracy {r['accuracy']:g})")
+          f"codes, maps every {r['map_pitch_codes']}), forward error {r['forward_error']:.3g} "
+          f"(accuracy {r['accuracy']:g})")
     print(f"tables: {r['flash_bytes']} bytes flash, workspace {r['ram_bytes']} bytes RAM; "
-          f"{r['max_trials']} bisection trials at most")
+          f"{r['max_trials']} period passes at most per update")
     return 0
 
 

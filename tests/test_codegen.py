@@ -49,7 +49,7 @@ def test_a_change_of_m_changes_only_what_it_must():
     # what depends on the DAC width: its codes, the search range in codes, the map grid in codes
     assert changed <= {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO",
                        "HEMSMC_CODE_HI", "HEMSMC_SAFE_CODE", "HEMSMC_START_CODE", "HEMSMC_MAX_TRIALS",
-                       "HEMSMC_N_GRID", "HEMSMC_GRID_MIN", "HEMSMC_EI_STRIDE", "HEMSMC_PITCH",
+                       "HEMSMC_N_GRID", "HEMSMC_GRID_MIN", "HEMSMC_EI_STRIDE", "HEMSMC_PITCH", "HEMSMC_PITCH_BITS",
                        "HEMSMC_N_CELLS", "HEMSMC_ROW_STEP"}, changed
     assert {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO"} <= changed
     assert m8["HEMSMC_DAC_CODES"] == "256" and m9["HEMSMC_DAC_CODES"] == "512"

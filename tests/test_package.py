@@ -83,5 +83,5 @@ def test_config_by_name_or_path(tmp_path):
     os.chdir(tmp_path)
     assert config.resolve("paper_case1.toml") == Path("paper_case1.toml")
     assert config.load("paper_case1.toml").controller.law == "discrete"
-    with pytest.raises(config.ConfigError, match="shipped: paper_case1"):
+    with pytest.raises(config.ConfigError, match="shipped: .*paper_case1"):
         config.resolve("no_such_case")
