@@ -75,15 +75,20 @@ def frame_max(cfg: Config) -> int:
     return 64 + 16 * cfg.simulation.control_period
 
 
-def _sources_digest() -> str:
+def build_inputs() -> list[Path]:
     """Everything a build is made of besides the config: the templates, the generator's Python (how
     the tables are computed) and the firmware sources."""
-    h = hashlib.sha256()
     codegen = render.TEMPLATES.parent
-    for path in sorted(list(render.TEMPLATES.glob("*.j2")) + list(codegen.glob("*.py"))
-                       + list(FIRMWARE_DIR.rglob("*.[ch]"))
-                       + list(FIRMWARE_DIR.rglob("Makefile")) + list(FIRMWARE_DIR.rglob("*.ld"))):
-        h.update(str(path.relative_to(codegen.parent)).encode())
+    return sorted(list(render.TEMPLATES.glob("*.j2")) + list(codegen.glob("*.py"))
+                  + list(FIRMWARE_DIR.rglob("*.[ch]"))
+                  + list(FIRMWARE_DIR.rglob("Makefile")) + list(FIRMWARE_DIR.rglob("*.ld")))
+
+
+def _sources_digest() -> str:
+    h = hashlib.sha256()
+    root = render.TEMPLATES.parent.parent
+    for path in build_inputs():
+        h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()
 

@@ -320,6 +320,19 @@ def test_float_against_double(tmp_path):
     np.testing.assert_allclose(f, d, rtol=1e-5)
 
 
+def test_build_cache_key_covers_the_generator(tmp_path, monkeypatch):
+    """A change in how the tables are computed (codegen/*.py) gives another build directory."""
+    from hemsmc.host import build as build_mod
+    names = {p.name for p in build_mod.build_inputs()}
+    assert {"tables.py", "render.py", "model.py", "hemsmc_core.c.j2", "main.c"} <= names
+    before = build_mod._sources_digest()
+    tables_py = render.TEMPLATES.parent / "tables.py"
+    original = type(tables_py).read_bytes
+    monkeypatch.setattr(type(tables_py), "read_bytes",
+                        lambda self: original(self) + (b"#" if self.name == "tables.py" else b""))
+    assert build_mod._sources_digest() != before
+
+
 def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "no-such-cc")
     with pytest.raises(BuildError, match="no compiler 'no-such-cc'"):
