@@ -128,7 +128,7 @@ class ReferenceController:
         # the core's twin brings its own search, warm-started at the last committed code
         self.warm = hasattr(self.model, "solve")
         self.inverse = self.model if self.warm else BisectionInverse(self.model, cfg)
-        self.code = self.model.t.start_code if self.warm else None
+        self.code = self.model.start_code if self.warm else None
         self.state: PhaseFractions = self.model.initial_state()
         self.law_state = LawState()
 

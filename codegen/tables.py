@@ -27,7 +27,7 @@ import numpy as np
 from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step
 from .control import LawParams
 from .convergence import first_meeting, test_excitation
-from .inverse import HemPeriod
+from .inverse import HemPeriod, InverseResult
 from .model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
                     plant_model, prepared_state, strain_coefficients, strain_from_fractions,
                     transition_rates)
@@ -187,6 +187,7 @@ class TableModel:
 
     def __init__(self, t: CoreTables):
         self.t = t
+        self.start_code = t.start_code          # where the first search starts (HEMSMC_START_CODE)
         self.fc_index = np.repeat(np.arange(t.n_Fc), t.n_EI)
         self.row = np.tile((t.ei_offsets - t.ei_offsets[0]) // t.pitch, t.n_Fc)
 
@@ -231,7 +232,6 @@ class TableModel:
         grid points from the cell of `start`, a walk of steps 1, 1, 2, 4, ... cells until the target is
         bracketed,
         bisection to one cell, then the code inside the cell from the blended sums (no more passes)."""
-        from .inverse import InverseResult
         t, k_eps = self.t, self.t.strain
         K, G = t.n_cells, t.pitch
         passes = 0
