@@ -47,9 +47,9 @@ class FloorVariant:
     sections: dict              # section -> {key: value}, as for Config.replace
 
 
-# 10 kHz: control period 0.1 ms, 5 plant steps of 20 us (enough, see configs/fast12_case1.toml),
-# over the paper's 0.5 s
-FAST_SIMULATION = dict(h=2e-5, control_period=5, steps=25000)
+# 10 kHz: control period 0.1 ms, 5 plant steps of 20 us (enough, see configs/fast12_case1.toml);
+# a variant that changes h without giving steps keeps the base run's duration
+FAST_SIMULATION = dict(h=2e-5, control_period=5)
 
 
 def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
@@ -141,7 +141,12 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
 
 
 def _floor_config(base: Config, variant: FloorVariant) -> Config:
-    cfg = _with(base, **variant.sections)
+    sections, sim0 = dict(variant.sections), base.simulation
+    sim = dict(sections.get("simulation", {}))
+    if "h" in sim and "steps" not in sim:        # keep the base run's duration
+        n = sim.get("control_period", sim0.control_period)
+        sections["simulation"] = dict(sim, steps=max(n, round(sim0.steps * sim0.h / sim["h"] / n) * n))
+    cfg = _with(base, **sections)
     if cfg.dac.bits > base.dac.bits:
         # a host study: wide DACs need larger period-map tables than an MCU budget allows
         cfg = _with(cfg, firmware=dict(flash_budget=max(cfg.firmware.flash_budget, HOST_FLASH_BUDGET)))

@@ -46,7 +46,9 @@ def test_one_run_per_config_and_headings_before_their_runs(experiment):
     out, summary, events = experiment
     # the floor at the config's m is the first case's discrete run: referenced, not computed again
     assert not (out / "floor_m8").exists() and (out / "floor_m6").is_dir()
-    assert [r["run"] for r in summary["floor"]] == ["floor_m6", "case1_sampled_discrete"]
+    assert [r["run"] for r in summary["floor"]] == ["floor_m6", "case1_sampled_discrete", "floor_m8_10kHz"]
+    fast = summary["floor"][-1]
+    assert fast["control_rate_hz"] == pytest.approx(1e4) and fast["bits"] == 8
     runs = [e for e in events if e.startswith("RUN")]
     cal = summary["calibration"].values()
     assert len(runs) == len(summary["runs"]) - len(cal) + sum(len(c["iterations"]) for c in cal)
@@ -114,7 +116,7 @@ def test_every_figure_title_names_the_run(experiment):
             plt.close(fig)
     fig = overview.floor_figure(summary)
     assert all(w in _suptitle(fig) for w in ("case 1", "sampled scheme", "discrete law", "m = 6 … 8",
-                                             "1 kHz control", "e_max"))
+                                             "1 kHz, 10 kHz control", "e_max"))
     for ax in overview.calibration_figure(summary).axes[:1]:
         assert all(w in ax.get_title() for w in ("paper scheme", "law (21)", "m = 8", "1 kHz control", "e_max"))
 
