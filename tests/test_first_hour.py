@@ -122,7 +122,7 @@ def test_hello_mismatch_names_what_differs(tmp_path):
     msg = str(exc.value)
     assert "m (dac.bits) 8 vs 9" in msg and "real type (firmware.real) float vs double" in msg
     assert "law (controller.law) discrete vs paper" in msg and "(simulation.control_period) 10 vs 5" in msg
-    assert "core nodes (Fc x E_I) 12 x 33 vs 8 x 33" in str(nodes.value)
+    assert "core nodes (Fc x E_I) 8 x 17 vs 8 x 33" in str(nodes.value)
 
 
 def test_generate_counts_what_it_writes_and_its_example_runs(capsys, tmp_path):
@@ -169,7 +169,7 @@ def test_every_recipe_of_the_generated_makefile_runs(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     m = read_metrics(tmp_path / "session" / "metrics.json")
     assert m["control_updates"] == 30 and m["link"]["retries"] == 0
-    assert (m["real"], m["core_n_Fc"], m["core_n_EI"]) == ("float", 12, 33)      # as HELLO announced them
+    assert (m["real"], m["core_n_Fc"], m["core_n_EI"]) == ("float", 8, 17)      # as HELLO announced them
     # make qemu in one terminal, make hil in another
     port = str(_free_port())
     qemu = subprocess.Popen(["make", "-C", str(tree), "qemu", f"PORT={port}"], stdout=subprocess.DEVNULL,
