@@ -131,6 +131,11 @@ class CoreTables:
     def field_of(self, code):
         return self.field_min + code * self.step
 
+    @property
+    def dac_field(self) -> np.ndarray:
+        """Field of every DAC code 0 .. 2^m - 1  [V/m]."""
+        return self.field_of(np.arange(self.code_top + 1))
+
     def flash_bytes(self, real_size: int) -> int:
         reals = self.maps.size + self.weight.size + self.init_plus.size * 2
         return reals * real_size + self.ei_offsets.size * 2

@@ -48,7 +48,9 @@ def _plant_cfg(cfg: Config) -> Config:
     lo, hi = _code_span(cfg)
     inv = dataclasses.replace(cfg.inverse, Fc_median_error=0.0, sigma_c_error=0.0, sigma_I_error=0.0,
                               search_min=float(dac_field(cfg, lo)), search_max=float(dac_field(cfg, hi)))
-    return cfg.replace(inverse=inv, firmware=dataclasses.replace(cfg.firmware, flash_budget=1 << 30))
+    # a map for every code (pitch 1): the virtual plant indexes them by code
+    return cfg.replace(inverse=inv, firmware=dataclasses.replace(cfg.firmware, flash_budget=1 << 30,
+                                                                 map_spacing=dac_step(cfg)))
 
 
 def _code_span(cfg: Config) -> tuple[int, int]:
