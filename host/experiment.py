@@ -47,9 +47,18 @@ class FloorVariant:
     sections: dict              # section -> {key: value}, as for Config.replace
 
 
+# 10 kHz: control period 0.1 ms, 5 plant steps of 20 us (enough, see configs/fast12_case1.toml);
+# a variant that changes h without giving steps keeps the base run's duration
+FAST_SIMULATION = dict(h=2e-5, control_period=5)
+
+
 def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
-    """The floor study's rows: one per DAC width (append variants for other control rates etc.)."""
-    return [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
+    """The floor study's rows: one per DAC width (append variants for other control rates etc.),
+    and the widest once more at 10 kHz."""
+    rows = [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
+    widest = max(floor_bits)
+    return rows + [FloorVariant(f"m = {widest}, 10 kHz", f"floor_m{widest}_10kHz",
+                                dict(dac=dict(bits=widest), simulation=FAST_SIMULATION))]
 
 
 def reference_motion_floor(cfg: Config) -> float:
@@ -132,7 +141,12 @@ def run_experiment(case_configs: dict[str, Path], out: Path, engine,
 
 
 def _floor_config(base: Config, variant: FloorVariant) -> Config:
-    cfg = _with(base, **variant.sections)
+    sections, sim0 = dict(variant.sections), base.simulation
+    sim = dict(sections.get("simulation", {}))
+    if "h" in sim and "steps" not in sim:        # keep the base run's duration
+        n = sim.get("control_period", sim0.control_period)
+        sections["simulation"] = dict(sim, steps=max(n, round(sim0.steps * sim0.h / sim["h"] / n) * n))
+    cfg = _with(base, **sections)
     if cfg.dac.bits > base.dac.bits:
         # a host study: wide DACs need larger period-map tables than an MCU budget allows
         cfg = _with(cfg, firmware=dict(flash_budget=max(cfg.firmware.flash_budget, HOST_FLASH_BUDGET)))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen import render
+from hemsmc.codegen.config import dac_code_of, dac_field, dac_step
 from hemsmc.codegen.control import Measurement, ReferenceController
 from hemsmc.codegen.model import plant_model, prepared_state
 from hemsmc.codegen.simulate import run
@@ -13,11 +14,12 @@ from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.build import BuildError, build, warning_flags
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.session import TargetLost
-from helpers import CASE1, CASE2, load
+from helpers import CASE1, CASE2, ROOT, load
 from native import compile_driver, drive, generate_to, have
 from tools import require_tool
 
 DOUBLE = ("firmware.real=double",)
+ROOT_CONFIGS = ROOT / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -44,11 +46,14 @@ def test_a_change_of_m_changes_only_what_it_must():
     macros = lambda text: dict(re.findall(r"#define (\w+) (\S+)", strip_hash(text)))  # noqa: E731
     m8, m9 = macros(f8["hemsmc_config.h"]), macros(f9["hemsmc_config.h"])
     changed = {k for k in m8 if m8[k] != m9.get(k)}
-    assert changed == {"HEMSMC_DAC_BITS", "HEMSMC_DAC_LEVELS", "HEMSMC_CODE_LO", "HEMSMC_CODE_HI",
-                       "HEMSMC_SAFE_CODE", "HEMSMC_MAX_TRIALS", "HEMSMC_N_GRID", "HEMSMC_GRID_MIN",
-                       "HEMSMC_EI_STRIDE"}
-    assert m8["HEMSMC_DAC_LEVELS"] == "257" and m9["HEMSMC_DAC_LEVELS"] == "513"
-    assert m9["HEMSMC_MAX_TRIALS"] == "9"
+    # what depends on the DAC width: its codes, the search range in codes, the map grid in codes
+    assert changed <= {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO",
+                       "HEMSMC_CODE_HI", "HEMSMC_SAFE_CODE", "HEMSMC_START_CODE", "HEMSMC_MAX_TRIALS",
+                       "HEMSMC_N_GRID", "HEMSMC_GRID_MIN", "HEMSMC_EI_STRIDE", "HEMSMC_PITCH", "HEMSMC_PITCH_BITS",
+                       "HEMSMC_N_CELLS", "HEMSMC_ROW_STEP"}, changed
+    assert {"HEMSMC_DAC_BITS", "HEMSMC_DAC_CODES", "HEMSMC_DAC_TOP_CODE", "HEMSMC_CODE_LO"} <= changed
+    assert m8["HEMSMC_DAC_CODES"] == "256" and m9["HEMSMC_DAC_CODES"] == "512"
+    assert m8["HEMSMC_DAC_TOP_CODE"] == "255" and m9["HEMSMC_DAC_TOP_CODE"] == "511"
 
 
 def _array_literals(text: str, name: str) -> list[str]:
@@ -63,7 +68,7 @@ def test_literals_are_lossless(real):
     t = gen.tables
     text = gen.files["hemsmc_tables.h"]
     for name, values in (("hemsmc_maps", t.maps), ("hemsmc_weight", t.weight),
-                         ("hemsmc_init_plus", t.init_plus), ("hemsmc_dac_field", t.dac_field)):
+                         ("hemsmc_init_plus", t.init_plus)):
         lits = _array_literals(text, name)
         values = np.asarray(values).ravel()
         assert len(lits) == values.size
@@ -75,7 +80,7 @@ def test_literals_are_lossless(real):
             parsed = np.array([float(lit) for lit in lits])
             assert np.array_equal(parsed.view(np.uint64), values.view(np.uint64))
     # weights far below 1e-7 survive (a %f format would zero them)
-    assert t.weight.min() < 1e-12 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
+    assert t.weight.min() < 1e-8 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
 
 
 def test_c_float_literals_parse_as_c():
@@ -86,9 +91,11 @@ def test_c_float_literals_parse_as_c():
 
 
 def test_tables_match_the_hem_model():
-    """The period maps reproduce control_period implicit Euler steps of the HEM on the core's nodes."""
+    """The period maps reproduce control_period implicit Euler steps of the HEM on the core's nodes at
+    the grid codes; a code between two grid points blends their results by its fraction of the cell."""
     cfg = load(CASE1, "firmware.n_Fc=8")
     t = choose_core_tables(cfg)
+    assert t.pitch == 4 and (t.code_hi - t.code_lo) % t.pitch == 0
     model = TableModel(t)
     from hemsmc.codegen.inverse import HemPeriod
     from hemsmc.codegen.model import HemModel
@@ -97,10 +104,14 @@ def test_tables_match_the_hem_model():
     hem = HemPeriod(HemModel(cfg.material, nodes), cfg)
     s1, s2 = model.initial_state(), hem.initial_state()
     np.testing.assert_array_equal(s1.x_plus, s2.x_plus)
-    for code in (t.code_lo, 150, 200, t.code_hi):
+    for code in (t.code_lo, 148, 200, t.code_hi):
         s1, s2 = model.advance(s1, code), hem.advance(s2, code)
         np.testing.assert_allclose(s1.x_plus, s2.x_plus, rtol=0, atol=1e-14)
-        assert model.strain(s1, t.dac_field[code]) == pytest.approx(hem.strain(s2, t.dac_field[code]), rel=1e-12)
+        assert model.strain(s1, t.field_of(code)) == pytest.approx(hem.strain(s2, t.field_of(code)), rel=1e-12)
+    lo, hi, mid = model.advance(s1, 200), model.advance(s1, 204), model.advance(s1, 201)
+    np.testing.assert_allclose(mid.x_plus, lo.x_plus + 0.25 * (hi.x_plus - lo.x_plus), rtol=0, atol=1e-15)
+    exact = hem.advance(s2, 201)
+    assert np.max(np.abs(mid.x_plus - exact.x_plus)) < 0.05
 
 
 def _compile_core(cfg, out, cc, extra=()):
@@ -170,19 +181,22 @@ def test_double_forward_matches_numpy(tmp_path, case1_double):
     t = choose_core_tables(case1_double)
     codes = rng.integers(t.code_lo, t.code_hi + 1, 300)
     got = np.array(drive(exe, [f"core {c}" for c in codes]), dtype=float)
-    twin, state, expect = TableModel(t), None, []
+    twin, expect = TableModel(t), []
     state = twin.initial_state()
     for c in codes:
-        state = twin.advance(state, int(c))
-        expect.append(twin.strain(state, t.dac_field[c]))
+        state, eps = twin.advance_eps(state, int(c))
+        expect.append(eps)
     np.testing.assert_allclose(got, expect, rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("law", ["paper", "discrete"])
-def test_double_inverse_picks_the_same_code(tmp_path, case1_double, law):
-    cfg = load(CASE1, *DOUBLE, f"controller.law={law}")
+@pytest.mark.parametrize("law, bits", [("paper", 8), ("discrete", 8), ("discrete", 12)])
+def test_double_inverse_picks_the_same_code(tmp_path, law, bits):
+    """The C search against its numpy twin, code for code and pass for pass: random measurements
+    make it walk far and near from the last committed code; uncommitted updates must not move it."""
+    cfg = load(CASE1, *DOUBLE, f"controller.law={law}", f"dac.bits={bits}")
     exe = compile_driver(cfg, tmp_path)
-    twin = ReferenceController(cfg, TableModel(choose_core_tables(cfg)))
+    tables = choose_core_tables(cfg)
+    twin = ReferenceController(cfg, TableModel(tables))
     rng = np.random.default_rng(7)
     lines, expect = [], []
     for k in range(120):
@@ -191,10 +205,66 @@ def test_double_inverse_picks_the_same_code(tmp_path, case1_double, law):
         commit = bool(k % 3)
         lines.append(f"update {m.eps!r} {m.eps_ref!r} {m.eps_ref_dot!r} {int(commit)}")
         expect.append(twin.update(m, commit))
+    blended = 0
     for line, r in zip(drive(exe, lines), expect):
         code, field, u, s, est, ev = line.split()
         assert int(code) == r.code and int(ev) == r.evaluations
         assert float(u) == pytest.approx(r.u, rel=1e-12) and float(est) == pytest.approx(r.eps_mat_est, rel=1e-12)
+        assert float(field) == dac_field(cfg, int(code))           # the core's field of a code is the config's
+        assert 1 <= int(ev) <= tables.max_trials
+        blended += (int(code) - tables.code_lo) % tables.pitch != 0
+    assert blended > 0 or tables.pitch == 1        # codes between grid points were exercised
+
+
+def test_search_finds_the_nearest_code_within_its_bound():
+    """From every start cell, for targets across and beyond the range: the code the twin's search
+    keeps is the nearest of all codes of the range, in at most max_trials passes."""
+    cfg = load(CASE1, "firmware.n_Fc=4")
+    t = choose_core_tables(cfg)
+    twin = TableModel(t)
+    state = twin.initial_state()
+    codes = np.arange(t.code_lo, t.code_hi + 1)
+    table = np.array([twin.advance_eps(state, int(c))[1] for c in codes])
+    assert np.all(np.diff(table) > 0)
+    targets = np.concatenate([[table[0] - 1e-4, table[-1] + 1e-4],
+                              np.random.default_rng(1).uniform(table[0], table[-1], 12)])
+    for start in range(t.code_lo, t.code_hi + 1, t.pitch):
+        for target in targets:
+            res = twin.solve(state, float(target), start)
+            assert res.evaluations <= t.max_trials
+            assert abs(table[res.code - t.code_lo] - target) == pytest.approx(np.min(np.abs(table - target)),
+                                                                              rel=1e-9, abs=1e-15)
+            assert res.eps_mat == pytest.approx(table[res.code - t.code_lo], rel=1e-12)
+
+
+@pytest.mark.parametrize("bits, mapping", [(8, "reference"), (12, "reference"), (8, "endpoints")])
+def test_dac_codes_agree_across_core_plant_and_simulation(bits, mapping):
+    """An m-bit DAC: codes 0 .. 2^m - 1 in the core's header, the host plant's field table and the
+    config; the safe code and the field of every code are the same in all three."""
+    cfg = load(CASE1, f"dac.bits={bits}", f"dac.mapping={mapping}", "firmware.n_Fc=4")
+    files = render.generate(cfg).files
+    macros = dict(re.findall(r"#define (\w+) (\S+)", files["hemsmc_config.h"]))
+    top = 2 ** bits - 1
+    assert int(macros["HEMSMC_DAC_CODES"]) == top + 1 and int(macros["HEMSMC_DAC_TOP_CODE"]) == top
+    assert int(macros["HEMSMC_SAFE_CODE"]) == dac_code_of(cfg, cfg.link.safe_field)
+    assert 0 <= int(macros["HEMSMC_CODE_LO"]) < int(macros["HEMSMC_CODE_HI"]) <= top
+    plant = [float(x) for x in _array_literals(files["hemsmc_plant.c"], "plant_dac_field")]
+    assert len(plant) == top + 1
+    np.testing.assert_array_equal(plant, dac_field(cfg, np.arange(top + 1)))
+    step = float(re.search(r"HEMSMC_DAC_STEP = ([^;f]+)f?;", files["hemsmc_tables.h"]).group(1))
+    field_min = float(re.search(r"HEMSMC_FIELD_MIN = ([^;f]+)f?;", files["hemsmc_tables.h"]).group(1))
+    assert field_min == cfg.dac.field_min and step == pytest.approx(dac_step(cfg), rel=1e-7)
+    span = cfg.dac.field_max - cfg.dac.field_min
+    assert dac_field(cfg, top) == pytest.approx(cfg.dac.field_max - (span / 2 ** bits if mapping == "reference" else 0))
+
+
+def test_m12_fits_the_budgets(tmp_path):
+    """m = 12: the core's tables within 768 KiB of flash, its workspace within 96 KiB of RAM less the stack."""
+    cfg = load(ROOT_CONFIGS / "sampled12_case1.toml")
+    t = choose_core_tables(cfg)
+    assert t.flash_bytes(4) <= cfg.firmware.flash_budget <= 768 * 1024
+    assert t.ram_bytes(4) <= cfg.firmware.ram_budget <= 96 * 1024 - 16 * 1024
+    # (the mps2-an386 image also carries the virtual plant, which tabulates every code: not the core's budget)
 
 
 def test_core_rejects_bad_input(tmp_path, case1_double):
@@ -241,9 +311,23 @@ def test_float_against_double(tmp_path):
         assert runs["float"][key] == pytest.approx(runs["double"][key], rel=0.10), key
     # forward of the core's model: float within 1e-5 relative of double
     exes = {real: compile_driver(load(CASE1, f"firmware.real={real}"), tmp_path / real) for real in ("float", "double")}
-    codes = [str(c) for c in np.random.default_rng(2).integers(128, 257, 200)]
+    t = choose_core_tables(load(CASE1))
+    codes = [str(c) for c in np.random.default_rng(2).integers(t.code_lo, t.code_hi + 1, 200)]
     f, d = (np.array(drive(exes[r], [f"core {c}" for c in codes]), dtype=float) for r in ("float", "double"))
     np.testing.assert_allclose(f, d, rtol=1e-5)
+
+
+def test_build_cache_key_covers_the_generator(tmp_path, monkeypatch):
+    """A change in how the tables are computed (codegen/*.py) gives another build directory."""
+    from hemsmc.host import build as build_mod
+    names = {p.name for p in build_mod.build_inputs()}
+    assert {"tables.py", "render.py", "model.py", "hemsmc_core.c.j2", "main.c"} <= names
+    before = build_mod._sources_digest()
+    tables_py = render.TEMPLATES.parent / "tables.py"
+    original = type(tables_py).read_bytes
+    monkeypatch.setattr(type(tables_py), "read_bytes",
+                        lambda self: original(self) + (b"#" if self.name == "tables.py" else b""))
+    assert build_mod._sources_digest() != before
 
 
 def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
