@@ -95,6 +95,7 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
                dac_levels=cfg.dac_levels, t=t, real=real, real_size=real_size,
                control_period=cfg.simulation.control_period,
+               control_period_ns=int(round(cfg.simulation.h * cfg.simulation.control_period * 1e9)),
                safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=cfg.reference)
     names = CORE_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
     if plant:

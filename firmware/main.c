@@ -1,6 +1,20 @@
 /* main.c: the firmware main loop: frames in, core updates, frames out; the safe state on silence.
  * Independent of the config: everything config-specific comes from the generated core. Compiled
- * with HEMSMC_WITH_PLANT on the host board, which adds the native closed loop (SIM messages). */
+ * with HEMSMC_WITH_PLANT on the host board, which adds the native closed loop (SIM messages).
+ *
+ * Lockstep time: one committed UPDATE is one control period, whatever the wall clock says (a
+ * lockstep host may take as long as it likes between two updates). The watchdog is the exception:
+ * when no UPDATE has been accepted and committed for link.safe_timeout of the tick clock, the host
+ * is taken to be gone, the DAC is driven to the safe code, and from then on the tick clock is the
+ * clock: the inverse model is advanced at the safe code once per control period it is held, so that
+ * it still knows the actuator's state when control resumes. The hold ends at the next valid frame
+ * (the host is back; its requests are the clock again) and is reported in a SAFE_HELD frame.
+ *
+ * Retries: the reply to the last request is kept with the CRC of that request; the same request
+ * again (same bytes: type, seq, body) is answered from it without doing anything. A retry of a
+ * request answered before the safe state is refused (ERROR SAFE_SINCE): its answer no longer says
+ * what the DAC holds. HELLO starts a session: core, law, retry cache, safe state as after a boot. */
+#include <math.h>
 #include <string.h>
 
 #include "hal.h"
@@ -10,26 +24,54 @@
 #include "hemsmc_plant.h"
 #endif
 
+#define HOLD_STEPS_PER_PASS 8   /* model advances per loop pass at most: the loop stays short */
+
 static hemsmc_workspace ws;
 #ifdef HEMSMC_WITH_PLANT
 static hemsmc_sim sim;
+static int sim_started;
 #endif
 static hemsmc_rx rx;
 static uint8_t request[HEMSMC_FRAME_MAX];
 static uint8_t reply[HEMSMC_FRAME_MAX];
 static uint8_t wire[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
-static size_t last_wire_len;        /* the last reply, kept to answer a retried request */
-static int last_seq = -1, last_type = -1;
-static int safe = 1;   /* the DAC starts at the safe code and stays there until the first update */
-static uint32_t tx_dropped;   /* frames that did not fit the board's transmit queue */
+static size_t wire_len;               /* the last reply, kept to answer a retried request */
+
+/* The retry cache: the last request, recognised by its length and CRC */
+#define CACHE_EMPTY 0
+#define CACHE_REPLY 1                 /* its reply is in wire[]: a retry gets it again */
+#define CACHE_STALE 2                 /* the safe state came after it: a retry is refused */
+static int cache_state;
+static uint32_t cache_crc;
+static size_t cache_len;
+
+static int safe;                      /* the DAC holds the safe code */
+static int armed;                     /* the watchdog is running (a committed update since boot) */
+static int holding;                   /* safe after silence: the model follows the held code */
+static uint32_t held_periods;         /* control periods of the current hold */
+static uint32_t dac_code;             /* the code last written to the DAC */
+static uint64_t silence;              /* ticks since the last accepted committed update */
+static uint64_t hold_elapsed;         /* ticks of the hold not yet advanced in the model */
+static uint32_t last_ticks;
+static uint32_t safe_ticks, period_ticks;
+static int safe_report_pending, held_report_pending;
+static uint32_t tx_dropped;           /* frames that did not fit the board's transmit queue */
 
 /* Queue a whole frame or none of it: the UART never makes the firmware wait. */
-static void transmit(const uint8_t *frame, size_t n)
+static int transmit(const uint8_t *frame, size_t n)
 {
-    if (hemsmc_hal_uart_tx_free() >= n)
+    if (hemsmc_hal_uart_tx_free() >= n) {
         hemsmc_hal_uart_write(frame, n);
-    else
-        tx_dropped++;
+        return 1;
+    }
+    tx_dropped++;
+    return 0;
+}
+
+static void dac_write(uint32_t code)
+{
+    dac_code = code;
+    hemsmc_hal_dac_write(code);
 }
 
 static void put_real(uint8_t *p, hemsmc_real v)
@@ -44,25 +86,68 @@ static hemsmc_real get_real(const uint8_t *p)
     return v;
 }
 
+/* ticks = time * hz without overflow: whole seconds and the rest apart; saturates at 2^32 - 1 */
+static uint32_t ticks_of(uint64_t amount, uint64_t per_second, uint32_t hz)
+{
+    const uint64_t t = amount / per_second * hz + amount % per_second * hz / per_second;
+    return t > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)t;
+}
+
 static void send(uint8_t type, uint8_t seq, size_t body_len)
 {
     reply[0] = type;
     reply[1] = seq;
-    last_wire_len = hemsmc_frame_encode(reply, body_len + 2, wire);
-    transmit(wire, last_wire_len);
+    wire_len = hemsmc_frame_encode(reply, body_len + 2, wire);
+    transmit(wire, wire_len);
 }
 
-static void send_error(uint8_t seq, uint8_t error, uint8_t type)
+/* field: byte offset in the request's body of the field at fault; HEMSMC_FIELD_LENGTH for a body
+ * of the wrong length (then `expected` is the length it must have), HEMSMC_FIELD_NONE otherwise */
+static void send_error(uint8_t seq, uint8_t error, uint8_t type, uint8_t field, uint8_t expected)
 {
     reply[2] = error;
     reply[3] = type;
-    send(HEMSMC_MSG_ERROR, seq, 2);
+    reply[4] = field;
+    reply[5] = expected;
+    send(HEMSMC_MSG_ERROR, seq, 4);
 }
 
-static size_t put_output(uint8_t *p, const hemsmc_output *out, uint32_t ticks)
+static int length_ok(uint8_t seq, uint8_t type, size_t len, size_t want)
+{
+    if (len == want)
+        return 1;
+    send_error(seq, HEMSMC_ERR_LENGTH, type, HEMSMC_FIELD_LENGTH, (uint8_t)want);
+    return 0;
+}
+
+/* Unasked reports (SAFE, SAFE_HELD) have their own buffer: the cached reply stays intact. A report
+ * that does not fit the transmit queue stays pending and is sent on a later pass. */
+static void send_reports(void)
+{
+    static uint8_t report_wire[HEMSMC_WIRE_MAX(8)];
+    uint8_t msg[8];
+    if (safe_report_pending) {
+        msg[0] = HEMSMC_MSG_SAFE;
+        msg[1] = 0;
+        msg[2] = HEMSMC_SAFE_SILENCE;
+        hemsmc_put_u32(msg + 3, rx.frames_bad);
+        if (transmit(report_wire, hemsmc_frame_encode(msg, 7, report_wire)))
+            safe_report_pending = 0;
+    }
+    if (held_report_pending && !safe_report_pending) {
+        msg[0] = HEMSMC_MSG_SAFE_HELD;
+        msg[1] = 0;
+        hemsmc_put_u16(msg + 2, (uint16_t)dac_code);
+        hemsmc_put_u32(msg + 4, held_periods);
+        if (transmit(report_wire, hemsmc_frame_encode(msg, 8, report_wire)))
+            held_report_pending = 0;
+    }
+}
+
+static size_t put_output(uint8_t *p, uint8_t status, const hemsmc_output *out, uint32_t ticks)
 {
     const size_t R = sizeof(hemsmc_real);
-    p[0] = 0;
+    p[0] = status;
     hemsmc_put_u16(p + 1, out->code);
     put_real(p + 3, out->field);
     put_real(p + 3 + R, out->u);
@@ -73,10 +158,31 @@ static size_t put_output(uint8_t *p, const hemsmc_output *out, uint32_t ticks)
     return 8 + 4 * R;
 }
 
-static void hello(uint8_t seq)
+/* Everything a session may have changed, as after a boot. */
+static void reset_session(void)
+{
+    hemsmc_init(&ws);
+    cache_state = CACHE_EMPTY;
+    dac_write(HEMSMC_SAFE_CODE);
+    safe = 1;
+    armed = 0;
+    holding = 0;
+    held_periods = 0;
+    hold_elapsed = 0;
+    silence = 0;
+    safe_report_pending = held_report_pending = 0;
+#ifdef HEMSMC_WITH_PLANT
+    sim_started = 0;
+#endif
+}
+
+static void hello(uint8_t seq, const uint8_t *body, size_t len)
 {
     static const uint8_t id[8] = HEMSMC_CONFIG_ID;
     uint8_t *p = reply + 2;
+    if (!length_ok(seq, HEMSMC_MSG_HELLO, len, 4))
+        return;
+    reset_session();
     hemsmc_put_u16(p, HEMSMC_PROTOCOL_VERSION);
     memcpy(p + 2, id, 8);
     p[10] = HEMSMC_DAC_BITS;
@@ -91,7 +197,8 @@ static void hello(uint8_t seq)
 #else
     p[21] = 0;
 #endif
-    send(HEMSMC_MSG_HELLO_ACK, seq, 22);
+    memcpy(p + 22, body, 4);          /* the host's session id, echoed */
+    send(HEMSMC_MSG_HELLO_ACK, seq, 26);
 }
 
 static void update(uint8_t seq, const uint8_t *body, size_t len)
@@ -101,37 +208,49 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
     hemsmc_output out;
     uint32_t t0, t1;
     int commit;
-    if (len != 1 + 3 * R) {
-        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_UPDATE);
+    if (!length_ok(seq, HEMSMC_MSG_UPDATE, len, 1 + 3 * R))
+        return;
+    if (body[0] & ~HEMSMC_UPDATE_COMMIT) {
+        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_UPDATE, 0, HEMSMC_FIELD_NONE);
         return;
     }
-    commit = body[0] & 1;
+    commit = body[0] & HEMSMC_UPDATE_COMMIT;
     in.eps = get_real(body + 1);
     in.eps_ref = get_real(body + 1 + R);
     in.eps_ref_dot = get_real(body + 1 + 2 * R);
     t0 = hemsmc_hal_ticks();
     if (hemsmc_update(&ws, &in, commit, &out) != HEMSMC_OK) {
-        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_UPDATE);
+        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_UPDATE, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     t1 = hemsmc_hal_ticks();
     if (commit) {
-        hemsmc_hal_dac_write(out.code);
+        dac_write(out.code);
         safe = 0;
+        armed = 1;
+        silence = 0;                  /* only an accepted committed update feeds the watchdog */
     }
-    send(HEMSMC_MSG_RESPONSE, seq, put_output(reply + 2, &out, t1 - t0));
+    send(HEMSMC_MSG_RESPONSE, seq,
+         put_output(reply + 2, commit ? HEMSMC_STATUS_COMMITTED : 0, &out, t1 - t0));
 }
 
 #ifdef HEMSMC_WITH_PLANT
 static void sim_start(uint8_t seq, const uint8_t *body, size_t len)
 {
     double eps0;
-    if (len != 9 || body[0] > 1) {
-        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_SIM_START);
+    if (!length_ok(seq, HEMSMC_MSG_SIM_START, len, 9))
+        return;
+    if (body[0] > HEMSMC_SCHEME_SAMPLED) {
+        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 0, HEMSMC_FIELD_NONE);
         return;
     }
     memcpy(&eps0, body + 1, 8);
+    if (!isfinite(eps0) || fabs(eps0) > HEMSMC_INPUT_STRAIN_MAX) {
+        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 1, HEMSMC_FIELD_NONE);
+        return;
+    }
     hemsmc_sim_init(&sim, body[0], eps0);
+    sim_started = 1;
     send(HEMSMC_MSG_SIM_ACK, seq, 0);
 }
 
@@ -142,18 +261,20 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
     size_t n;
     int k;
     uint32_t t0;
-    if (len != 16) {
-        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_SIM_PERIOD);
+    if (!length_ok(seq, HEMSMC_MSG_SIM_PERIOD, len, 16))
+        return;
+    if (!sim_started) {
+        send_error(seq, HEMSMC_ERR_ORDER, HEMSMC_MSG_SIM_PERIOD, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     memcpy(&ref, body, 8);
     memcpy(&ref_dot, body + 8, 8);
     t0 = hemsmc_hal_ticks();
     if (hemsmc_sim_period(&sim, ref, ref_dot, &res) != HEMSMC_OK) {
-        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_SIM_PERIOD);
+        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_SIM_PERIOD, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
-    n = 2 + put_output(reply + 2, &res.out, hemsmc_hal_ticks() - t0);
+    n = 2 + put_output(reply + 2, 0, &res.out, hemsmc_hal_ticks() - t0);
     hemsmc_put_u16(reply + n, res.iterations);
     reply[n + 2] = res.cycle;
     reply[n + 3] = res.cap;
@@ -170,61 +291,111 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
 static void handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
-    if (seq == last_seq && type == last_type) {
-        transmit(wire, last_wire_len);   /* a retry: answer again, do not redo */
+    const uint32_t crc = hemsmc_crc32(payload, len);
+    if (holding) {                    /* the host is back: its requests are the clock again */
+        holding = 0;
+        held_report_pending = 1;
+        send_reports();
+    }
+    if (cache_state != CACHE_EMPTY && len == cache_len && crc == cache_crc) {
+        if (cache_state == CACHE_REPLY)
+            transmit(wire, wire_len);   /* a retry: answer again, do not redo */
+        else
+            send_error(seq, HEMSMC_ERR_SAFE_SINCE, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
-    last_seq = seq;
-    last_type = type;
     switch (type) {
     case HEMSMC_MSG_HELLO:
-        hello(seq);
+        hello(seq, payload + 2, len - 2);
         break;
     case HEMSMC_MSG_UPDATE:
         update(seq, payload + 2, len - 2);
         break;
-#ifdef HEMSMC_WITH_PLANT
     case HEMSMC_MSG_SIM_START:
-        sim_start(seq, payload + 2, len - 2);
-        break;
     case HEMSMC_MSG_SIM_PERIOD:
-        sim_period(seq, payload + 2, len - 2);
-        break;
+#ifdef HEMSMC_WITH_PLANT
+        if (type == HEMSMC_MSG_SIM_START)
+            sim_start(seq, payload + 2, len - 2);
+        else
+            sim_period(seq, payload + 2, len - 2);
+#else
+        send_error(seq, HEMSMC_ERR_UNSUPPORTED, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
 #endif
-    default:
-        send_error(seq, HEMSMC_ERR_UNKNOWN_TYPE, type);
         break;
+    default:
+        send_error(seq, HEMSMC_ERR_UNKNOWN_TYPE, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        break;
+    }
+    cache_state = CACHE_REPLY;
+    cache_crc = crc;
+    cache_len = len;
+}
+
+/* The watchdog and the hold, on every pass whatever arrives: time since the last pass is added to
+ * 64-bit counters, so neither the tick counter's wrap nor a long timeout can confuse them. */
+static void watch(void)
+{
+    const uint32_t now = hemsmc_hal_ticks(), dt = now - last_ticks;
+    int k;
+    last_ticks = now;
+    if (armed && !safe) {
+        silence += dt;
+        if (silence > safe_ticks) {
+            dac_write(HEMSMC_SAFE_CODE);
+            safe = 1;
+            holding = 1;
+            held_periods = 0;
+            hold_elapsed = 0;
+            held_report_pending = 0;
+            safe_report_pending = 1;
+            if (cache_state == CACHE_REPLY)
+                cache_state = CACHE_STALE;
+            return;
+        }
+    }
+    if (holding) {
+        hold_elapsed += dt;
+        for (k = 0; k < HOLD_STEPS_PER_PASS && hold_elapsed >= period_ticks; ++k) {
+            hemsmc_advance(&ws, (uint16_t)dac_code);
+            hold_elapsed -= period_ticks;
+            held_periods++;
+        }
     }
 }
 
+void hemsmc_firmware_init(void)
+{
+    uint32_t hz;
+    hemsmc_hal_init();
+    hz = hemsmc_hal_tick_hz();
+    hemsmc_rx_init(&rx);
+    reset_session();
+    safe_ticks = ticks_of(HEMSMC_SAFE_TIMEOUT_US, 1000000u, hz);
+    period_ticks = ticks_of(HEMSMC_CONTROL_PERIOD_NS, 1000000000u, hz);
+    if (period_ticks == 0)
+        period_ticks = 1;
+    last_ticks = hemsmc_hal_ticks();
+}
+
+/* One pass of the main loop: at most one byte in, the watchdog, pending reports, the UART out. */
+void hemsmc_firmware_poll(void)
+{
+    uint8_t byte;
+    if (hemsmc_hal_uart_read(&byte)) {
+        const int n = hemsmc_rx_byte(&rx, byte, request, sizeof request);
+        if (n > 0)
+            handle(request, (size_t)n);
+    }
+    watch();
+    send_reports();
+    hemsmc_hal_poll();
+}
+
+#ifndef HEMSMC_NO_MAIN
 int main(void)
 {
-    static uint8_t safe_wire[HEMSMC_WIRE_MAX(8)];
-    uint8_t safe_msg[7];
-    uint32_t last_valid, safe_ticks;
-    hemsmc_hal_init();
-    hemsmc_init(&ws);
-    hemsmc_rx_init(&rx);
-    hemsmc_hal_dac_write(HEMSMC_SAFE_CODE);
-    safe_ticks = (uint32_t)((uint64_t)HEMSMC_SAFE_TIMEOUT_US * hemsmc_hal_tick_hz() / 1000000u);
-    last_valid = hemsmc_hal_ticks();
-    for (;;) {
-        uint8_t byte;
-        if (hemsmc_hal_uart_read(&byte)) {
-            const int n = hemsmc_rx_byte(&rx, byte, request, sizeof request);
-            if (n > 0) {
-                last_valid = hemsmc_hal_ticks();
-                handle(request, (size_t)n);
-            }
-        } else if (!safe && hemsmc_hal_ticks() - last_valid > safe_ticks) {
-            hemsmc_hal_dac_write(HEMSMC_SAFE_CODE);
-            safe = 1;
-            safe_msg[0] = HEMSMC_MSG_SAFE;
-            safe_msg[1] = 0;
-            safe_msg[2] = HEMSMC_SAFE_SILENCE;
-            hemsmc_put_u32(safe_msg + 3, rx.frames_bad);
-            transmit(safe_wire, hemsmc_frame_encode(safe_msg, sizeof safe_msg, safe_wire));
-        }
-        hemsmc_hal_poll();
-    }
+    hemsmc_firmware_init();
+    for (;;)
+        hemsmc_firmware_poll();
 }
+#endif

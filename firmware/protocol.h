@@ -9,7 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define HEMSMC_PROTOCOL_VERSION 1
+#define HEMSMC_PROTOCOL_VERSION 2
 
 #ifndef HEMSMC_FRAME_MAX
 #define HEMSMC_FRAME_MAX 128   /* largest payload, bytes; host builds raise it for SIM_ROWS */
@@ -18,22 +18,46 @@
 #define HEMSMC_WIRE_MAX(n) ((n) + 4 + ((n) + 4) / 254 + 3)
 
 /* host -> firmware */
-#define HEMSMC_MSG_HELLO 0x01       /* body: none */
-#define HEMSMC_MSG_UPDATE 0x02      /* body: flags u8 (bit0 commit), eps, eps_ref, eps_ref_dot (real) */
-#define HEMSMC_MSG_SIM_START 0x03   /* host board only. body: scheme u8, eps0 f64 */
+/* Every request has one exact body length; a field outside its range is an ERROR naming it. */
+#define HEMSMC_MSG_HELLO 0x01       /* body: session u32 (the host's id, echoed). Starts a session:
+                                       core, law, retry cache and safe state as after a boot */
+#define HEMSMC_MSG_UPDATE 0x02      /* body: flags u8 (bit0 commit, others 0), eps, eps_ref,
+                                       eps_ref_dot (real) */
+#define HEMSMC_MSG_SIM_START 0x03   /* host board only. body: scheme u8 (0 paper, 1 sampled),
+                                       eps0 f64 (finite, |eps0| <= HEMSMC_INPUT_STRAIN_MAX) */
 #define HEMSMC_MSG_SIM_PERIOD 0x04  /* host board only. body: eps_ref f64, eps_ref_dot f64 */
 /* firmware -> host */
-#define HEMSMC_MSG_HELLO_ACK 0x81
-#define HEMSMC_MSG_RESPONSE 0x82
+#define HEMSMC_MSG_HELLO_ACK 0x81   /* body: protocol u16, config id 8 bytes, dac bits u8, real size u8,
+                                       n_Fc u16, n_EI u16, law u8, control period u16, safe code u16,
+                                       has plant u8, session u32 */
+#define HEMSMC_MSG_RESPONSE 0x82    /* body: status u8 (bit0: committed, the code is on the DAC),
+                                       code u16, field, u, s, eps_mat_est (real), evaluations u8,
+                                       ticks u32 */
 #define HEMSMC_MSG_SIM_ACK 0x83
 #define HEMSMC_MSG_SIM_ROWS 0x84
-#define HEMSMC_MSG_SAFE 0x90        /* body: reason u8, frames_bad u32; sent unasked */
-#define HEMSMC_MSG_ERROR 0xFF       /* body: error u8, type of the request u8 */
+#define HEMSMC_MSG_SAFE 0x90        /* body: reason u8, frames_bad u32; sent unasked, seq 0 */
+#define HEMSMC_MSG_SAFE_HELD 0x91   /* body: code u16, periods u32: the safe hold ended (a valid frame
+                                       came) after `periods` control periods, each advanced in the
+                                       inverse model at `code`. Sent unasked, seq 0, before the
+                                       answer to that frame */
+#define HEMSMC_MSG_ERROR 0xFF       /* body: error u8, type of the request u8, field u8 (byte offset
+                                       in the request's body, or HEMSMC_FIELD_*), expected u8 (the
+                                       body length due, for HEMSMC_ERR_LENGTH; else 0xFF) */
+
+#define HEMSMC_UPDATE_COMMIT 0x01
+#define HEMSMC_STATUS_COMMITTED 0x01
+#define HEMSMC_FIELD_LENGTH 0xFE     /* the body's length is wrong */
+#define HEMSMC_FIELD_NONE 0xFF       /* no single field (or the core refused the input as a whole) */
 
 #define HEMSMC_ERR_UNKNOWN_TYPE 1
 #define HEMSMC_ERR_LENGTH 2
 #define HEMSMC_ERR_REJECTED 3       /* NaN, inf or out-of-range input */
 #define HEMSMC_ERR_UNSUPPORTED 4    /* e.g. SIM messages on a target without a plant */
+#define HEMSMC_ERR_FIELD 5          /* a field outside its range (the field byte names it) */
+#define HEMSMC_ERR_SAFE_SINCE 6     /* a retry of a request answered before the safe state: not
+                                       redone, the old answer no longer holds; the DAC is at the safe
+                                       code (the host resynchronises: a new request) */
+#define HEMSMC_ERR_ORDER 7          /* SIM_PERIOD before SIM_START in this session */
 
 #define HEMSMC_SAFE_SILENCE 1       /* no valid frame within link.safe_timeout */
 

@@ -14,17 +14,20 @@ import math
 import struct
 from dataclasses import dataclass
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
 HELLO, UPDATE, SIM_START, SIM_PERIOD = 0x01, 0x02, 0x03, 0x04
 HELLO_ACK, RESPONSE, SIM_ACK, SIM_ROWS = 0x81, 0x82, 0x83, 0x84
-SAFE, ERROR = 0x90, 0xFF
+SAFE, SAFE_HELD, ERROR = 0x90, 0x91, 0xFF
 REPLY_TO = {HELLO: HELLO_ACK, UPDATE: RESPONSE, SIM_START: SIM_ACK, SIM_PERIOD: SIM_ROWS}
 
 SAFE_SILENCE = 1          # SAFE reason: no valid frame within link.safe_timeout
 
 ERRORS = {1: "unknown message type", 2: "bad length", 3: "input rejected (NaN, inf or out of range)",
-          4: "unsupported on this target"}
+          4: "unsupported on this target", 5: "field out of range",
+          6: "the target went safe after this request (link silent longer than link.safe_timeout): "
+             "not redone, the DAC holds the safe code",
+          7: "SIM_PERIOD before SIM_START"}
 MAX_PAYLOAD = 4096
 FLT_MAX = 3.4028234663852886e38
 
@@ -141,16 +144,17 @@ class Hello:
     control_period: int
     safe_code: int
     has_plant: bool
+    session: int           # the host's session id, echoed
 
 
-HELLO_FORMAT = "<H8sBBHHBHHB"
+HELLO_FORMAT = "<H8sBBHHBHHBI"
 
 
 def parse_hello(body: bytes) -> Hello:
     if len(body) != struct.calcsize(HELLO_FORMAT):
         raise ProtocolError(f"HELLO_ACK of {len(body)} bytes, expected {struct.calcsize(HELLO_FORMAT)}")
     f = struct.unpack(HELLO_FORMAT, body)
-    return Hello(*f[:9], has_plant=bool(f[9]))
+    return Hello(*f[:9], has_plant=bool(f[9]), session=f[10])
 
 
 def real_format(real_size: int) -> str:

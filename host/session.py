@@ -186,8 +186,16 @@ def hello_differences(hello: P.Hello, cfg: Config) -> str:
 
 
 def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
-    """HELLO: refuse firmware of another protocol, config or real type."""
-    hello = P.parse_hello(link.request(P.HELLO))
+    """HELLO: a new session (the firmware resets its core); refuse firmware of another protocol,
+    config or real type."""
+    session = random.getrandbits(32)
+    body = link.request(P.HELLO, struct.pack("<I", session))
+    if len(body) >= 2 and struct.unpack_from("<H", body)[0] != P.PROTOCOL_VERSION:
+        raise ConfigMismatch(f"firmware speaks protocol {struct.unpack_from('<H', body)[0]}, "
+                             f"the host {P.PROTOCOL_VERSION}")
+    hello = P.parse_hello(body)
+    if hello.session != session:
+        raise LinkError(f"HELLO_ACK of session {hello.session:08x}, this session is {session:08x}")
     if hello.protocol != P.PROTOCOL_VERSION:
         raise ConfigMismatch(f"firmware speaks protocol {hello.protocol}, the host {P.PROTOCOL_VERSION}")
     if hello.config_id != config_id(cfg):
