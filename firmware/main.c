@@ -10,8 +10,8 @@
  * it still knows the actuator's state when control resumes. The hold ends at the next valid frame
  * (the host is back; its requests are the clock again) and is reported in a SAFE_HELD frame.
  *
- * Retries: the reply to the last request is kept with the CRC of that request; the same request
- * again (same bytes: type, seq, body) is answered from it without doing anything. A retry of a
+ * Retries: the reply to the last request is kept with that request; the same request again (the
+ * same bytes: type, seq, body) is answered from it without doing anything. A retry of a
  * request answered before the safe state is refused (ERROR SAFE_SINCE): its answer no longer says
  * what the DAC holds. HELLO starts a session: core, law, retry cache, safe state as after a boot. */
 #include <math.h>
@@ -37,18 +37,19 @@ static uint8_t reply[HEMSMC_FRAME_MAX];
 static uint8_t wire[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
 static size_t wire_len;               /* the last reply, kept to answer a retried request */
 
-/* The retry cache: the last request, recognised by its length and CRC */
+/* The retry cache: the last request, recognised by its whole content (type, seq and body) */
 #define CACHE_EMPTY 0
 #define CACHE_REPLY 1                 /* its reply is in wire[]: a retry gets it again */
 #define CACHE_STALE 2                 /* the safe state came after it: a retry is refused */
 static int cache_state;
-static uint32_t cache_crc;
+static uint8_t cache_request[HEMSMC_FRAME_MAX];
 static size_t cache_len;
 
 static int safe;                      /* the DAC holds the safe code */
 static int armed;                     /* the watchdog is running (a committed update since boot) */
 static int holding;                   /* safe after silence: the model follows the held code */
 static uint32_t held_periods;         /* control periods of the current hold */
+static uint16_t held_code;            /* the code it held, for its report */
 static uint32_t dac_code;             /* the code last written to the DAC */
 static uint64_t silence;              /* ticks since the last accepted committed update */
 static uint64_t hold_elapsed;         /* ticks of the hold not yet advanced in the model */
@@ -137,7 +138,7 @@ static void send_reports(void)
     if (held_report_pending && !safe_report_pending) {
         msg[0] = HEMSMC_MSG_SAFE_HELD;
         msg[1] = 0;
-        hemsmc_put_u16(msg + 2, (uint16_t)dac_code);
+        hemsmc_put_u16(msg + 2, held_code);
         hemsmc_put_u32(msg + 4, held_periods);
         if (transmit(report_wire, hemsmc_frame_encode(msg, 8, report_wire)))
             held_report_pending = 0;
@@ -291,13 +292,13 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
 static void handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
-    const uint32_t crc = hemsmc_crc32(payload, len);
     if (holding) {                    /* the host is back: its requests are the clock again */
         holding = 0;
+        held_code = (uint16_t)dac_code;
         held_report_pending = 1;
         send_reports();
     }
-    if (cache_state != CACHE_EMPTY && len == cache_len && crc == cache_crc) {
+    if (cache_state != CACHE_EMPTY && len == cache_len && !memcmp(payload, cache_request, len)) {
         if (cache_state == CACHE_REPLY)
             transmit(wire, wire_len);   /* a retry: answer again, do not redo */
         else
@@ -327,43 +328,46 @@ static void handle(const uint8_t *payload, size_t len)
         break;
     }
     cache_state = CACHE_REPLY;
-    cache_crc = crc;
+    memcpy(cache_request, payload, len);
     cache_len = len;
 }
 
-/* The watchdog and the hold, on every pass whatever arrives: time since the last pass is added to
- * 64-bit counters, so neither the tick counter's wrap nor a long timeout can confuse them. */
-static void watch(void)
+/* Time since the last pass, added to 64-bit counters at the start of every pass: neither the tick
+ * counter's wrap nor a long timeout can confuse them. */
+static void count_time(void)
 {
     const uint32_t now = hemsmc_hal_ticks(), dt = now - last_ticks;
-    int k;
     last_ticks = now;
-    if (armed && !safe) {
+    if (armed && !safe)
         silence += dt;
-        if (silence > safe_ticks) {
-            dac_write(HEMSMC_SAFE_CODE);
-            safe = 1;
-            holding = 1;
-            held_periods = 0;
-            hold_elapsed = 0;
-            held_report_pending = 0;
-            safe_report_pending = 1;
-            if (cache_state == CACHE_REPLY)
-                cache_state = CACHE_STALE;
-            return;
-        }
-    }
-    if (holding) {
+    if (holding)
         hold_elapsed += dt;
-        for (k = 0; k < HOLD_STEPS_PER_PASS && hold_elapsed >= period_ticks; ++k) {
-            hemsmc_advance(&ws, (uint16_t)dac_code);
-            hold_elapsed -= period_ticks;
-            held_periods++;
-        }
+}
+
+/* The watchdog and the hold, on every pass whatever arrives. */
+static void watch(void)
+{
+    int k;
+    if (armed && !safe && silence > safe_ticks) {
+        dac_write(HEMSMC_SAFE_CODE);
+        safe = 1;
+        holding = 1;
+        held_periods = 0;
+        hold_elapsed = 0;
+        held_report_pending = 0;
+        safe_report_pending = 1;
+        if (cache_state == CACHE_REPLY)
+            cache_state = CACHE_STALE;
+        return;
+    }
+    for (k = 0; holding && k < HOLD_STEPS_PER_PASS && hold_elapsed >= period_ticks; ++k) {
+        hemsmc_advance(&ws, (uint16_t)dac_code);
+        hold_elapsed -= period_ticks;
+        held_periods++;
     }
 }
 
-void hemsmc_firmware_init(void)
+static void firmware_init(void)
 {
     uint32_t hz;
     hemsmc_hal_init();
@@ -378,9 +382,10 @@ void hemsmc_firmware_init(void)
 }
 
 /* One pass of the main loop: at most one byte in, the watchdog, pending reports, the UART out. */
-void hemsmc_firmware_poll(void)
+static void firmware_poll(void)
 {
     uint8_t byte;
+    count_time();
     if (hemsmc_hal_uart_read(&byte)) {
         const int n = hemsmc_rx_byte(&rx, byte, request, sizeof request);
         if (n > 0)
@@ -394,8 +399,8 @@ void hemsmc_firmware_poll(void)
 #ifndef HEMSMC_NO_MAIN
 int main(void)
 {
-    hemsmc_firmware_init();
+    firmware_init();
     for (;;)
-        hemsmc_firmware_poll();
+        firmware_poll();
 }
 #endif

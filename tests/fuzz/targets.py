@@ -1,0 +1,132 @@
+"""The firmware's libFuzzer targets: generate the core, build a harness with clang's sanitizers, run it.
+
+Targets (firmware/main.c with a stubbed board, tests/fuzz/fuzz_firmware.c):
+  stream_m4_float    the byte stream; float core, no plant, 128-byte frames, 25 MHz tick (as on the M4)
+  handlers_m4_float  the handlers past the CRC, same build
+  stream_host_double the byte stream; double core with the plant (SIM messages), 1 MHz tick (host board)
+  handlers_host_double
+
+    python3 tests/fuzz/targets.py build OUT            build every target into OUT
+    python3 tests/fuzz/targets.py run OUT NAME [libFuzzer options ...]
+                                                       run one on its seed corpus (a copy in OUT)
+The long run of the README: `run OUT NAME -runs=10000000` for each target.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+CONFIG = ROOT / "configs" / "sampled_case1.toml"
+SANITIZERS = ["-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=undefined"]
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str
+    real: str
+    plant: bool
+    handlers: bool
+    tick_hz: int
+
+    @property
+    def corpus(self) -> Path:
+        return HERE / "corpus" / f"{'handlers' if self.handlers else 'stream'}_{self.real}"
+
+
+TARGETS = {t.name: t for t in [
+    Target("stream_m4_float", "float", False, False, 25_000_000),
+    Target("handlers_m4_float", "float", False, True, 25_000_000),
+    Target("stream_host_double", "double", True, False, 1_000_000),
+    Target("handlers_host_double", "double", True, True, 1_000_000),
+]}
+
+
+# A small core and plant (132 core nodes, 64 plant nodes) and a 10 ms control period (5 per
+# safe_timeout, each held one a model step): the fuzzer explores the firmware's
+# handling of its input, which does not depend on the node counts, at several times the speed.
+FUZZ_OVERRIDES = ["quadrature.n_Fc=8", "quadrature.n_EI=8", "firmware.n_Fc=4", "firmware.accuracy=0.1",
+                  "simulation.h=1e-3",
+                  "link.safe_timeout=0.05"]
+
+
+def load_config(real: str):
+    from hemsmc.codegen import config
+    return config.load(CONFIG, [f"firmware.real={real}", *FUZZ_OVERRIDES])
+
+
+def generate(real: str, out: Path) -> Path:
+    """The generated core (and plant) for the fuzz config, once per real type."""
+    from hemsmc.codegen import render
+    gen_dir = out / f"gen_{real}"
+    if not (gen_dir / "hemsmc_core.c").exists():
+        render.write(render.generate(load_config(real), plant=True), gen_dir)
+    return gen_dir
+
+
+def build_commands(t: Target, gen_dir: Path, out: Path) -> list[list[str]]:
+    """The generated core (and plant) is compiled with the sanitizers but without coverage: the
+    fuzzer explores the firmware's handling of its input, and the core's inner loops would only
+    slow it down; main.c, protocol.c and the harness get both."""
+    from hemsmc.firmware import FIRMWARE_DIR
+    from hemsmc.host.build import frame_max
+    common = ["clang", "-std=c99", "-g", "-O1", f"-I{gen_dir}", f"-I{FIRMWARE_DIR}"]
+    defs = ["-DHEMSMC_NO_MAIN", f"-DFUZZ_HANDLERS={int(t.handlers)}", f"-DFUZZ_TICK_HZ={t.tick_hz}u"]
+    core = [gen_dir / "hemsmc_core.c"]
+    if t.plant:
+        defs += ["-DHEMSMC_WITH_PLANT", f"-DHEMSMC_FRAME_MAX={frame_max(load_config(t.real))}"]
+        core.append(gen_dir / "hemsmc_plant.c")
+    cmds, objects = [], []
+    for src in core:
+        obj = out / f"{t.name}_{src.stem}.o"
+        cmds.append([*common, "-O2", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
+                     *defs, "-c", str(src), "-o", str(obj)])
+        objects.append(str(obj))
+    cmds.append([*common, *SANITIZERS, *defs, str(FIRMWARE_DIR / "protocol.c"), str(HERE / "fuzz_firmware.c"),
+                 *objects, "-lm", "-o", str(out / t.name)])
+    return cmds
+
+
+def build(t: Target, out: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    gen_dir = generate(t.real, out)
+    for cmd in build_commands(t, gen_dir, out):
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"building {t.name} failed ({' '.join(cmd)}):\n{proc.stderr}")
+    return out / t.name
+
+
+def run(t: Target, exe: Path, work: Path, options: list[str], timeout: float | None = None):
+    """Run exe on a copy of the target's seed corpus (new inputs go to the copy, never the tree)."""
+    corpus = work / f"corpus_{t.name}"
+    if not corpus.exists():
+        shutil.copytree(t.corpus, corpus)
+    artifacts = work / f"crash_{t.name}"
+    artifacts.mkdir(parents=True, exist_ok=True)
+    cmd = [str(exe), *options, f"-artifact_prefix={artifacts}/", str(corpus)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) >= 2 and argv[0] == "build":
+        for t in TARGETS.values():
+            print(build(t, Path(argv[1])))
+        return 0
+    if len(argv) >= 3 and argv[0] == "run" and argv[2] in TARGETS:
+        out, t = Path(argv[1]), TARGETS[argv[2]]
+        exe = out / t.name if (out / t.name).exists() else build(t, out)
+        proc = run(t, exe, out, argv[3:])
+        sys.stdout.write(proc.stdout)
+        sys.stderr.write(proc.stderr)
+        return proc.returncode
+    print(__doc__, file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
