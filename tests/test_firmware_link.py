@@ -1,0 +1,241 @@
+"""The firmware's side of the link, against the host build on pipes: retries, the watchdog, sessions,
+exact messages, a host that stops reading, and the inverse model across the safe state."""
+import math
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from hemsmc.codegen.config import dac_field
+from hemsmc.codegen.simulate import Plant, reference_strain
+from hemsmc.host import protocol as P
+from hemsmc.host.build import build
+from fwlink import RawTarget, error_of, update_body
+from helpers import ROOT, load
+from tools import require_tool
+
+SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
+SAFE_S = 0.1                  # link.safe_timeout of these tests
+MARGIN_S = 0.25               # scheduling slack allowed on top of it
+ERR_REJECTED, ERR_FIELD, ERR_SAFE_SINCE, ERR_ORDER, ERR_LENGTH, ERR_UNKNOWN = 3, 5, 6, 7, 2, 1
+FIELD_LENGTH, FIELD_NONE = 0xFE, 0xFF
+UPDATE_LEN = 1 + 3 * 4        # float core
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load(SAMPLED1, f"link.safe_timeout={SAFE_S}")
+
+
+@pytest.fixture(scope="module")
+def firmware(cfg, tmp_path_factory):
+    require_tool("cc")
+    return build(cfg, "host", tmp_path_factory.mktemp("cache")).binary
+
+
+def safe_code(ack: bytes) -> int:
+    return struct.unpack_from("<H", ack, 2 + 19)[0]
+
+
+def response(payload: bytes) -> dict:
+    assert payload[0] == P.RESPONSE, f"expected a RESPONSE, got {payload.hex()}"
+    r = P.parse_response(payload[2:], 4)
+    r["committed"] = bool(payload[2] & 1)
+    return r
+
+
+def test_a_retry_after_the_safe_state_is_refused_not_answered_from_the_cache(firmware):
+    with RawTarget(firmware) as tg:
+        safe = safe_code(tg.hello())
+        body = update_body(1e-4, 3e-4, 0.0, True)
+        first = tg.request(P.UPDATE, 5, body)
+        assert response(first)["code"] != safe
+        assert tg.request(P.UPDATE, 5, body) == first          # a retry in time: the same answer
+        tg.report(P.SAFE, timeout=SAFE_S + 1.0)
+        # the cached answer names a code the DAC no longer holds: refused, nothing redone
+        assert error_of(tg.request(P.UPDATE, 5, body))[:2] == (ERR_SAFE_SINCE, P.UPDATE)
+        assert error_of(tg.request(P.UPDATE, 5, body))[0] == ERR_SAFE_SINCE
+        # the host resynchronises with a new request, which is served and leaves the safe state
+        assert response(tg.request(P.UPDATE, 6, body))["committed"]
+        tg.report(P.SAFE, timeout=SAFE_S + 1.0)
+
+
+def test_a_flood_of_garbage_does_not_hold_off_the_watchdog(firmware):
+    rng = np.random.default_rng(2)
+    junk = bytes(rng.integers(0, 256, 4096, dtype=np.uint8))    # delimiters too: only bad frames
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        assert response(tg.request(P.UPDATE, 2, update_body(1e-4, 3e-4, 0.0, True)))["committed"]
+        t0 = time.monotonic()
+        stop = threading.Event()
+
+        def flood():
+            while not stop.is_set() and time.monotonic() < t0 + 3.0:
+                tg.write(junk)
+
+        writer = threading.Thread(target=flood, daemon=True)
+        writer.start()
+        try:
+            t_safe, report = tg.report(P.SAFE, timeout=2.0)
+        finally:
+            stop.set()
+            writer.join(5)
+    assert t_safe - t0 < SAFE_S + MARGIN_S
+    assert struct.unpack_from("<I", report, 3)[0] > 0                # the bad frames it counted
+
+
+def test_only_an_accepted_commit_feeds_the_watchdog(firmware):
+    nan = float("nan")
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        assert response(tg.request(P.UPDATE, 2, update_body(1e-4, 3e-4, 0.0, True)))["committed"]
+        t0 = time.monotonic()
+        seq = 3
+        while not any(f[0] == P.SAFE for _, f in tg.frames) and time.monotonic() < t0 + 2.0:
+            # valid frames, none an accepted commit: a rejected commit, a trial, an unknown type
+            assert error_of(tg.request(P.UPDATE, seq, update_body(nan, 3e-4, 0.0, True)))[0] == ERR_REJECTED
+            assert not response(tg.request(P.UPDATE, seq + 1, update_body(1e-4, 3e-4, 0.0, False)))["committed"]
+            assert error_of(tg.request(0x42, seq + 2))[0] == ERR_UNKNOWN
+            seq = (seq + 3) % 250
+            tg.pump(0.01)
+        t_safe, _ = tg.report(P.SAFE, timeout=0.1)
+    assert t_safe - t0 < SAFE_S + MARGIN_S
+
+
+def _session(tg: RawTarget, seq0: int) -> list[bytes]:
+    """20 committed updates along the reference; the answers without their tick counts."""
+    out = []
+    for k in range(20):
+        ref, ref_dot = 3e-4 + 1e-4 * math.sin(0.3 * k), 1e-4 * 0.3e3 * math.cos(0.3 * k)
+        r = tg.request(P.UPDATE, seq0 + k, update_body(3e-4 + 2e-6 * k, ref, ref_dot, True))
+        assert response(r)["committed"]
+        out.append(r[:-4])
+    return out
+
+
+def test_hello_starts_a_session_as_a_fresh_boot(firmware):
+    with RawTarget(firmware) as fresh:
+        fresh.hello(1, session=7)
+        expected = _session(fresh, 10)
+    with RawTarget(firmware) as tg:
+        tg.hello(1, session=1)
+        assert _session(tg, 10) == expected
+        # the same sequence numbers again in a second session: nothing answered from the first
+        ack = tg.hello(1, session=2)
+        assert struct.unpack_from("<I", ack, 2 + 22)[0] == 2         # the session id, echoed
+        assert _session(tg, 10) == expected
+
+
+def test_the_retry_cache_knows_a_request_by_its_content(firmware):
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        trial = response(tg.request(P.UPDATE, 9, update_body(1e-4, 3e-4, 0.0, False)))
+        assert not trial["committed"]
+        # a commit that reuses the trial's seq is a new request: done, and the DAC written
+        commit = response(tg.request(P.UPDATE, 9, update_body(1e-4, 3e-4, 0.0, True)))
+        assert commit["committed"] and commit["code"] == trial["code"]
+        again = response(tg.request(P.UPDATE, 10, update_body(1e-4, 3e-4, 0.0, False)))
+        assert (again["s"], again["u"]) != (trial["s"], trial["u"])   # the commit moved the law
+        tg.report(P.SAFE, timeout=SAFE_S + 1.0)                         # and armed the watchdog
+
+
+@pytest.mark.parametrize("msg_type, body, expected", [
+    (P.HELLO, b"", (ERR_LENGTH, P.HELLO, FIELD_LENGTH, 4)),
+    (P.HELLO, b"\x00" * 5, (ERR_LENGTH, P.HELLO, FIELD_LENGTH, 4)),
+    (P.UPDATE, b"\x01" * 12, (ERR_LENGTH, P.UPDATE, FIELD_LENGTH, UPDATE_LEN)),
+    (P.UPDATE, update_body(1e-4, 3e-4, 0.0, True)[:-1] + b"\x00\x00", (ERR_LENGTH, P.UPDATE, FIELD_LENGTH,
+                                                                        UPDATE_LEN)),
+    (P.UPDATE, b"\x03" + update_body(1e-4, 3e-4, 0.0, True)[1:], (ERR_FIELD, P.UPDATE, 0, FIELD_NONE)),
+    (P.UPDATE, update_body(0.5, 3e-4, 0.0, True), (ERR_REJECTED, P.UPDATE, FIELD_NONE, FIELD_NONE)),
+    (P.SIM_START, struct.pack("<Bd", 7, 3e-4), (ERR_FIELD, P.SIM_START, 0, FIELD_NONE)),
+    (P.SIM_START, struct.pack("<Bd", 1, float("nan")), (ERR_FIELD, P.SIM_START, 1, FIELD_NONE)),
+    (P.SIM_START, struct.pack("<Bd", 1, 1e308), (ERR_FIELD, P.SIM_START, 1, FIELD_NONE)),
+    (P.SIM_START, struct.pack("<B", 1), (ERR_LENGTH, P.SIM_START, FIELD_LENGTH, 9)),
+    (P.SIM_PERIOD, struct.pack("<dd", 3e-4, 0.0), (ERR_ORDER, P.SIM_PERIOD, FIELD_NONE, FIELD_NONE)),
+    (0x42, b"", (ERR_UNKNOWN, 0x42, FIELD_NONE, FIELD_NONE)),
+], ids=["hello-empty", "hello-long", "update-short", "update-long", "update-flags", "update-range",
+        "sim-scheme", "sim-nan", "sim-1e308", "sim-short", "sim-order", "unknown"])
+def test_every_message_has_an_exact_length_and_checked_fields(firmware, msg_type, body, expected):
+    with RawTarget(firmware) as tg:
+        assert error_of(tg.request(msg_type, 3, body)) == expected
+        # and the valid forms are served
+        assert tg.hello(4)[0] == P.HELLO_ACK
+        assert tg.request(P.SIM_START, 5, struct.pack("<Bd", 1, 3e-4))[0] == P.SIM_ACK
+        assert tg.request(P.SIM_PERIOD, 6, struct.pack("<dd", 3e-4, 0.0))[0] == P.SIM_ROWS
+
+
+def test_a_host_that_stops_reading_neither_stalls_nor_silences_the_firmware(firmware, cfg):
+    """Replies pile up unread (pipe and transmit queue full, frames dropped); the watchdog still
+    fires on time, its SAFE report goes out once there is room, and the firmware keeps serving."""
+    period = cfg.simulation.h * cfg.simulation.control_period
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        trial = P.encode_frame(bytes([P.UPDATE, 8]) + update_body(1e-4, 3e-4, 0.0, False))
+        flood = b"".join(P.encode_frame(bytes([P.UPDATE, k % 200 + 30]) + update_body(1e-4, 3e-4, 0.0, False))
+                         for k in range(12000))           # 12000 replies of 31 bytes: ~370 kB unread
+        writer = threading.Thread(target=tg.write, args=(flood,), daemon=True)
+        writer.start()
+        writer.join(10)
+        assert not writer.is_alive(), "the firmware stopped reading its input"
+        time.sleep(1.0)                                   # everything read, replies dropped
+        tg.send(P.UPDATE, 2, update_body(1e-4, 3e-4, 0.0, True))      # its reply is dropped too
+        t_commit = time.monotonic()
+        time.sleep(1.0)
+        tg.write(trial)                                   # the host is back: ends the hold
+        t_back = time.monotonic()
+        tg.pump(1.5)
+        tg.report(P.SAFE, timeout=1.0)
+        _, held = tg.report(P.SAFE_HELD, timeout=1.0)
+        assert tg.hello(9)[0] == P.HELLO_ACK
+    # the hold lasted from the fire to the host's return: a late fire would show as fewer periods
+    periods = struct.unpack_from("<I", held, 4)[0]
+    expected = (t_back - t_commit - SAFE_S) / period
+    assert expected - MARGIN_S / period < periods <= expected + 0.05 / period
+
+
+def _closed_loop(cfg, firmware, periods: int, pause_at: int | None, hold_s: float = 0.15):
+    """A lockstep session with the numpy plant; optionally the host falls silent at `pause_at`
+    until the firmware goes safe and `hold_s` more, then learns from SAFE_HELD how many periods the
+    DAC held the safe code, steps its plant through them and resumes. Returns per-period max
+    |eps - eps_ref| / amplitude."""
+    h, n = cfg.simulation.h, cfg.simulation.control_period
+    T = h * n
+    plant = Plant(cfg)
+    err = np.zeros(periods)
+    shift = 0                                  # periods the plant spent in the hold
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        seq = 1
+        for p in range(periods):
+            seq = seq % 250 + 1
+            if p == pause_at:
+                tg.report(P.SAFE, timeout=SAFE_S + 1.0)
+                time.sleep(hold_s)
+                tg.request(P.UPDATE, seq, update_body(plant.eps, 3e-4, 0.0, False))   # the host is back
+                _, held = tg.report(P.SAFE_HELD)
+                code, held_periods = struct.unpack_from("<HI", held, 2)
+                E = float(dac_field(cfg, np.array([code]))[0])
+                for _ in range(held_periods * n):
+                    plant.advance(E)
+                shift += held_periods
+                seq = seq % 250 + 1
+            t_k = (p + shift) * T
+            r = response(tg.request(P.UPDATE, seq, update_body(plant.eps, *reference_strain(cfg, t_k), True)))
+            for i in range(n):
+                eps, _ = plant.advance(r["field"])
+                err[p] = max(err[p], abs(eps - reference_strain(cfg, t_k + (i + 1) * h)[0]))
+    return err / cfg.reference.amplitude
+
+
+def test_a_session_that_went_safe_and_resumed_tracks_as_well_as_one_that_never_did(firmware, cfg):
+    """While safe, the firmware advances its inverse model at the safe code for every control period
+    the DAC holds it (and restarts the law's one-period memory), so control resumes from the
+    actuator's real state. Without that, the error after resuming is 35 % larger and stays so."""
+    periods, pause = 250, 100
+    never = _closed_loop(cfg, firmware, periods, None)
+    resumed = _closed_loop(cfg, firmware, periods, pause)
+    np.testing.assert_array_equal(never[:pause], resumed[:pause])
+    after = slice(pause + 5, periods)          # from 5 periods (5 ms) after the resume
+    assert resumed[after].max() <= 1.10 * never[after].max()
