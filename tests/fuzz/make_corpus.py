@@ -113,6 +113,9 @@ def main() -> None:
         write(handlers_dir, script(ops[:2] + [(OP_STALL, 0), (OP_FRAME, frames[2][:2] + b"\x01"),
                                               (OP_IDLE, 100), (OP_STALL, 0)] + ops[2:]))
         write(handlers_dir, script(ops[:2] + [(OP_GARBAGE, b"\x01\x02\x03\x00\x05")] + ops[2:]))
+        flood = bytes(range(1, 256))          # after a commit, garbage for longer than safe_timeout
+        write(handlers_dir, script(ops[:2] + [(OP_GARBAGE, flood)] * 4 + ops[2:3]))
+        write(stream_dir, CLOCK + b"".join(P.encode_frame(f) for f in frames[:2]) + flood * 4)
         if real == "double":
             sim = payloads(record_native(cfg))[:4]
             write(stream_dir, CLOCK + b"".join(P.encode_frame(f) for f in sim))

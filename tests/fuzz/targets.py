@@ -68,13 +68,16 @@ def generate(real: str, out: Path) -> Path:
     return gen_dir
 
 
-def build_commands(t: Target, gen_dir: Path, out: Path) -> list[list[str]]:
+def build_commands(t: Target, gen_dir: Path, out: Path, main_dir: Path | None = None,
+                   core_from: Path | None = None) -> list[list[str]]:
     """The generated core (and plant) is compiled with the sanitizers but without coverage: the
     fuzzer explores the firmware's handling of its input, and the core's inner loops would only
-    slow it down; main.c, protocol.c and the harness get both."""
+    slow it down; main.c, protocol.c and the harness get both. main_dir: another main.c to build
+    (the tests' mutants); core_from: a build directory whose core objects to link instead."""
     from hemsmc.firmware import FIRMWARE_DIR
     from hemsmc.host.build import frame_max
-    common = ["clang", "-std=c99", "-g", "-O1", f"-I{gen_dir}", f"-I{FIRMWARE_DIR}"]
+    common = ["clang", "-std=c99", "-g", "-O1", *([f"-I{main_dir}"] if main_dir else []), f"-I{gen_dir}",
+              f"-I{FIRMWARE_DIR}"]
     defs = ["-DHEMSMC_NO_MAIN", f"-DFUZZ_HANDLERS={int(t.handlers)}", f"-DFUZZ_TICK_HZ={t.tick_hz}u"]
     core = [gen_dir / "hemsmc_core.c"]
     if t.plant:
@@ -82,34 +85,38 @@ def build_commands(t: Target, gen_dir: Path, out: Path) -> list[list[str]]:
         core.append(gen_dir / "hemsmc_plant.c")
     cmds, objects = [], []
     for src in core:
-        obj = out / f"{t.name}_{src.stem}.o"
+        obj = (core_from or out) / f"{t.name}_{src.stem}.o"
+        objects.append(str(obj))
+        if core_from:
+            continue
         cmds.append([*common, "-O2", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
                      *defs, "-c", str(src), "-o", str(obj)])
-        objects.append(str(obj))
     cmds.append([*common, *SANITIZERS, *defs, str(FIRMWARE_DIR / "protocol.c"), str(HERE / "fuzz_firmware.c"),
                  *objects, "-lm", "-o", str(out / t.name)])
     return cmds
 
 
-def build(t: Target, out: Path) -> Path:
+def build(t: Target, out: Path, main_dir: Path | None = None, core_from: Path | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
-    gen_dir = generate(t.real, out)
-    for cmd in build_commands(t, gen_dir, out):
+    gen_dir = generate(t.real, core_from or out)
+    for cmd in build_commands(t, gen_dir, out, main_dir, core_from):
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"building {t.name} failed ({' '.join(cmd)}):\n{proc.stderr}")
     return out / t.name
 
 
-def run(t: Target, exe: Path, work: Path, options: list[str], timeout: float | None = None):
-    """Run exe on a copy of the target's seed corpus (new inputs go to the copy, never the tree)."""
+def run(t: Target, exe: Path, work: Path, options: list[str], timeout: float | None = None,
+        capture: bool = True):
+    """Run exe on a copy of the target's seed corpus (new inputs go to the copy, never the tree);
+    with capture=False its output goes straight to this process's (a long run's progress)."""
     corpus = work / f"corpus_{t.name}"
     if not corpus.exists():
         shutil.copytree(t.corpus, corpus)
     artifacts = work / f"crash_{t.name}"
     artifacts.mkdir(parents=True, exist_ok=True)
     cmd = [str(exe), *options, f"-artifact_prefix={artifacts}/", str(corpus)]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(cmd, capture_output=capture, text=True, timeout=timeout)
 
 
 def main(argv: list[str]) -> int:
@@ -120,10 +127,7 @@ def main(argv: list[str]) -> int:
     if len(argv) >= 3 and argv[0] == "run" and argv[2] in TARGETS:
         out, t = Path(argv[1]), TARGETS[argv[2]]
         exe = out / t.name if (out / t.name).exists() else build(t, out)
-        proc = run(t, exe, out, argv[3:])
-        sys.stdout.write(proc.stdout)
-        sys.stderr.write(proc.stderr)
-        return proc.returncode
+        return run(t, exe, out, argv[3:], capture=False).returncode
     print(__doc__, file=sys.stderr)
     return 2
 

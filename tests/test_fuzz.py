@@ -1,0 +1,74 @@
+"""The firmware's libFuzzer targets (tests/fuzz/): each builds with clang's sanitizers, passes its seed
+corpus and a short fuzzing run, and its invariants catch a firmware that breaks them.
+
+The long run (README): python3 tests/fuzz/targets.py run OUT NAME -runs=10000000
+"""
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from hemsmc.firmware import FIRMWARE_DIR
+from tools import require_tool
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "fuzz"))
+import targets  # noqa: E402
+
+SMOKE_S = 5                    # per target; the long run is documented, not part of the suite
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    require_tool("clang")
+    out = tmp_path_factory.mktemp("fuzz")
+    for real in ("float", "double"):
+        targets.generate(real, out)
+    with ThreadPoolExecutor(2) as pool:
+        exes = list(pool.map(lambda t: targets.build(t, out), targets.TARGETS.values()))
+    return out, dict(zip(targets.TARGETS, exes))
+
+
+def test_each_target_passes_its_corpus_and_a_smoke_run(built):
+    out, exes = built
+
+    def smoke(name):
+        t = targets.TARGETS[name]
+        return name, targets.run(t, exes[name], out, [f"-max_total_time={SMOKE_S}", "-seed=1",
+                                                      "-print_final_stats=1"], timeout=SMOKE_S + 60)
+
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(smoke, exes))
+    for name, proc in results:
+        assert proc.returncode == 0, f"{name}:\n{proc.stderr[-3000:]}"
+        assert "INITED" in proc.stderr and "Done" in proc.stderr, proc.stderr[-2000:]
+        runs = int(proc.stderr.split("stat::number_of_executed_units:")[1].split()[0])
+        assert runs > len(list(targets.TARGETS[name].corpus.iterdir())), f"{name}: {runs} executions"
+
+
+# Firmware that breaks an invariant, and a seed of the corpus that shows it at once
+MUTANTS = {
+    "reports a code it did not write": ("dac_write(out.code);", "dac_write(out.code ^ 1u);"),
+    "answers a retry after SAFE from the cache": ("cache_state = CACHE_STALE;", "(void)0;"),
+    "lets incoming bytes hold off the watchdog": ("            handle(request, (size_t)n);\n    }\n    watch();",
+                                                  "            handle(request, (size_t)n);\n    } else\n        watch();"),
+}
+
+
+def test_the_invariants_catch_a_broken_firmware(built, tmp_path):
+    out, _ = built
+    source = (FIRMWARE_DIR / "main.c").read_text()
+    t = targets.TARGETS["handlers_m4_float"]
+
+    def check(item):
+        k, (mutation, (old, new)) = item
+        assert source.count(old) == 1, mutation
+        work = tmp_path / f"mutant{k}"
+        work.mkdir()
+        (work / "main.c").write_text(source.replace(old, new))
+        exe = targets.build(t, work, main_dir=work, core_from=out)
+        return mutation, targets.run(t, exe, work, ["-runs=0"], timeout=60)
+
+    with ThreadPoolExecutor(2) as pool:
+        for mutation, proc in pool.map(check, enumerate(MUTANTS.items())):
+            assert proc.returncode != 0 and "invariant violated" in proc.stderr, (mutation, proc.stderr[-2000:])
