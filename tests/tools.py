@@ -8,7 +8,9 @@ import pytest
 def require_tool(name: str) -> str:
     path = shutil.which(name)
     if path is None:
-        msg = f"{name} not found (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm)"
+        packages = {"clang": "clang libclang-rt-14-dev"}.get(
+            name, "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm")
+        msg = f"{name} not found (apt-get install {packages})"
         if os.environ.get("CI"):
             pytest.fail(f"CI: {msg}")
         pytest.skip(msg)
