@@ -53,11 +53,11 @@
 #define HEMSMC_ERR_LENGTH 2
 #define HEMSMC_ERR_REJECTED 3       /* NaN, inf or out-of-range input */
 #define HEMSMC_ERR_UNSUPPORTED 4    /* e.g. SIM messages on a target without a plant */
-#define HEMSMC_ERR_FIELD 5          /* a field outside its range (the field byte names it) */
-#define HEMSMC_ERR_SAFE_SINCE 6     /* a retry of a request answered before the safe state: not
+#define HEMSMC_ERR_FIELD 8          /* a field outside its range (the field byte names it) */
+#define HEMSMC_ERR_SAFE_SINCE 9     /* a retry of a request answered before the safe state: not
                                        redone, the old answer no longer holds; the DAC is at the safe
                                        code (the host resynchronises: a new request) */
-#define HEMSMC_ERR_ORDER 7          /* SIM_PERIOD before SIM_START in this session */
+#define HEMSMC_ERR_ORDER 10         /* SIM_PERIOD before SIM_START in this session */
 
 #define HEMSMC_SAFE_SILENCE 1       /* no valid frame within link.safe_timeout */
 

@@ -24,10 +24,10 @@ REPLY_TO = {HELLO: HELLO_ACK, UPDATE: RESPONSE, SIM_START: SIM_ACK, SIM_PERIOD: 
 SAFE_SILENCE = 1          # SAFE reason: no valid frame within link.safe_timeout
 
 ERRORS = {1: "unknown message type", 2: "bad length", 3: "input rejected (NaN, inf or out of range)",
-          4: "unsupported on this target", 5: "field out of range",
-          6: "the target went safe after this request (link silent longer than link.safe_timeout): "
+          4: "unsupported on this target", 8: "field out of range",
+          9: "the target went safe after this request (link silent longer than link.safe_timeout): "
              "not redone, the DAC holds the safe code",
-          7: "SIM_PERIOD before SIM_START"}
+          10: "SIM_PERIOD before SIM_START"}
 MAX_PAYLOAD = 4096
 FLT_MAX = 3.4028234663852886e38
 

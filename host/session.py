@@ -140,7 +140,12 @@ class Link:
             return None
         if msg_type == P.ERROR:
             code = body[0] if body else 0
-            raise LinkError(f"target error: {P.ERRORS.get(code, f'code {code}')}")
+            where = ""
+            if len(body) >= 4 and body[2] == 0xFE:
+                where = f" (body of message 0x{body[1]:02x} must be {body[3]} bytes)"
+            elif len(body) >= 4 and body[2] != 0xFF:
+                where = f" (message 0x{body[1]:02x}, field at body byte {body[2]})"
+            raise LinkError(f"target error: {P.ERRORS.get(code, f'code {code}')}{where}")
         if msg_type != want:
             self.stats.stale_frames += 1
             return None

@@ -19,7 +19,7 @@ from tools import require_tool
 SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
 SAFE_S = 0.1                  # link.safe_timeout of these tests
 MARGIN_S = 0.25               # scheduling slack allowed on top of it
-ERR_REJECTED, ERR_FIELD, ERR_SAFE_SINCE, ERR_ORDER, ERR_LENGTH, ERR_UNKNOWN = 3, 5, 6, 7, 2, 1
+ERR_REJECTED, ERR_FIELD, ERR_SAFE_SINCE, ERR_ORDER, ERR_LENGTH, ERR_UNKNOWN = 3, 8, 9, 10, 2, 1
 FIELD_LENGTH, FIELD_NONE = 0xFE, 0xFF
 UPDATE_LEN = 1 + 3 * 4        # float core
 

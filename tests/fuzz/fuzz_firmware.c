@@ -156,6 +156,20 @@ static size_t reply_body_len(uint8_t type)
     }
 }
 
+/* The core's promise (hemsmc_core.h): finite input within the strain and rate limits is accepted */
+static int input_valid(const uint8_t *p)
+{
+    hemsmc_real v[3];
+    int k;
+    memcpy(v, p, sizeof v);
+    for (k = 0; k < 3; ++k) {   /* the limits in the core's real type, as the core compares */
+        const hemsmc_real lim = (hemsmc_real)(k < 2 ? HEMSMC_INPUT_STRAIN_MAX : HEMSMC_INPUT_RATE_MAX);
+        if (!(v[k] >= -lim && v[k] <= lim))
+            return 0;
+    }
+    return 1;
+}
+
 /* One pass of the firmware at the current fake time, then every invariant. */
 static void pass(void)
 {
@@ -172,9 +186,9 @@ static void pass(void)
             completed = 1;
             req_len = (size_t)n;
             retry = have_last_req && req_len == last_req_len && !memcmp(shadow_frame, last_req, req_len);
-            is_hello = shadow_frame[0] == HEMSMC_MSG_HELLO && !retry;
+            is_hello = shadow_frame[0] == HEMSMC_MSG_HELLO && req_len == 2 + 4 && !retry;
             is_commit = shadow_frame[0] == HEMSMC_MSG_UPDATE && req_len == 2 + 1 + 3 * sizeof(hemsmc_real)
-                        && shadow_frame[2] == HEMSMC_UPDATE_COMMIT && !retry;
+                        && shadow_frame[2] == HEMSMC_UPDATE_COMMIT && !retry && input_valid(shadow_frame + 3);
         }
     }
     if (retry)
@@ -182,13 +196,13 @@ static void pass(void)
     firmware_poll();
 
     /* what the request did to the session */
-    if (is_hello && dac_writes_in_pass) {         /* a new session: as after a boot */
-        CHECK(dac_now == HEMSMC_SAFE_CODE);
+    if (is_hello) {                               /* a new session: as after a boot */
+        CHECK(dac_writes_in_pass == 1 && dac_now == HEMSMC_SAFE_CODE);
         armed_h = 0;
         safe_h = 1;
         safe_report_due = 0;
     }
-    if (is_commit && dac_writes_in_pass) {        /* accepted: the watchdog starts again */
+    if (is_commit) {                              /* accepted: the watchdog starts again */
         CHECK(dac_writes_in_pass == 1);
         armed_h = 1;
         safe_h = 0;
