@@ -1,12 +1,20 @@
 /* Host board: the firmware as a POSIX process. UART = stdin/stdout (a pipe or a pty), tick =
  * CLOCK_MONOTONIC in microseconds, DAC = a variable. End of input ends the process. Output goes
- * through a transmit queue to a non-blocking stdout: a host that stops reading never stalls
- * the firmware (the queue fills and the firmware drops and counts frames). */
+ * through a transmit queue: a host that stops reading never stalls the firmware (the queue fills
+ * and the firmware drops and counts frames).
+ *
+ * POSIX has no per-call non-blocking write to a pipe or a tty, and O_NONBLOCK on stdout would change
+ * the open file for every process sharing it (a shell's terminal left non-blocking, a wrapper that
+ * reads the same pty seeing EAGAIN). So stdout stays blocking: the queue is written only when poll
+ * says stdout takes bytes, and a one-shot interval timer cuts a write that would still wait after
+ * WRITE_LIMIT_US (EINTR or a partial count; the rest stays queued). A pass never waits longer. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
-#include <fcntl.h>
 #include <poll.h>
+#include <signal.h>
 #include <stdlib.h>
+#include <string.h>
+#include <sys/time.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -20,6 +28,21 @@ static hemsmc_txq txq;
 static size_t in_len, in_pos;
 static volatile uint32_t dac_code;
 
+#define WRITE_LIMIT_US 200
+
+static void on_alarm(int sig)
+{
+    (void)sig;                        /* only there to interrupt a write */
+}
+
+static void write_limit(long us)
+{
+    struct itimerval t;
+    memset(&t, 0, sizeof t);
+    t.it_value.tv_usec = us;
+    setitimer(ITIMER_REAL, &t, NULL);
+}
+
 void hemsmc_hal_init(void)
 {
     struct termios t;
@@ -31,7 +54,12 @@ void hemsmc_hal_init(void)
         t.c_cflag |= CS8;
         tcsetattr(0, TCSANOW, &t);
     }
-    fcntl(1, F_SETFL, fcntl(1, F_GETFL) | O_NONBLOCK);
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_alarm;         /* no SA_RESTART: the alarm ends a blocked write */
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGALRM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);         /* a reader that is gone shows as EPIPE */
     hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
 }
 
@@ -86,12 +114,18 @@ void hemsmc_hal_poll(void)
     const uint8_t *data;
     size_t n;
     while ((n = hemsmc_txq_peek(&txq, &data)) > 0) {
-        const ssize_t w = write(1, data, n);
+        struct pollfd p;
+        ssize_t w;
+        p.fd = 1;
+        p.events = POLLOUT;
+        if (poll(&p, 1, 0) <= 0 || !(p.revents & (POLLOUT | POLLERR | POLLHUP)))
+            return;              /* the reader is behind: keep the bytes queued */
+        write_limit(WRITE_LIMIT_US);
+        w = write(1, data, n);
+        write_limit(0);
         if (w < 0) {
-            if (errno == EINTR)
-                continue;
-            if (errno == EAGAIN || errno == EWOULDBLOCK)
-                return;          /* the reader is behind: keep the bytes queued */
+            if (errno == EINTR || errno == EAGAIN)
+                return;          /* it would have waited: the rest on a later pass */
             exit(1);             /* the reader is gone */
         }
         hemsmc_txq_pop(&txq, (size_t)w);
