@@ -159,19 +159,26 @@ static size_t put_output(uint8_t *p, uint8_t status, const hemsmc_output *out, u
     return 8 + 4 * R;
 }
 
+/* The DAC to the safe code; `hold`: after silence (the model follows the hold, SAFE is reported) */
+static void drive_safe(int hold)
+{
+    dac_write(HEMSMC_SAFE_CODE);
+    safe = 1;
+    holding = hold;
+    held_periods = 0;
+    hold_elapsed = 0;
+    held_report_pending = 0;
+    safe_report_pending = hold;
+}
+
 /* Everything a session may have changed, as after a boot. */
 static void reset_session(void)
 {
     hemsmc_init(&ws);
     cache_state = CACHE_EMPTY;
-    dac_write(HEMSMC_SAFE_CODE);
-    safe = 1;
+    drive_safe(0);
     armed = 0;
-    holding = 0;
-    held_periods = 0;
-    hold_elapsed = 0;
     silence = 0;
-    safe_report_pending = held_report_pending = 0;
 #ifdef HEMSMC_WITH_PLANT
     sim_started = 0;
 #endif
@@ -349,13 +356,7 @@ static void watch(void)
 {
     int k;
     if (armed && !safe && silence > safe_ticks) {
-        dac_write(HEMSMC_SAFE_CODE);
-        safe = 1;
-        holding = 1;
-        held_periods = 0;
-        hold_elapsed = 0;
-        held_report_pending = 0;
-        safe_report_pending = 1;
+        drive_safe(1);
         if (cache_state == CACHE_REPLY)
             cache_state = CACHE_STALE;
         return;

@@ -25,29 +25,21 @@ OP_FRAME, OP_GARBAGE, OP_IDLE, OP_RETRY, OP_STALL = range(5)
 
 
 class Recorder:
-    """A port that keeps what the host writes."""
+    """A port that keeps what the host writes; everything else is the port's."""
 
     def __init__(self, port, sent: bytearray):
-        self.port, self.sent = port, sent
+        object.__setattr__(self, "port", port)
+        object.__setattr__(self, "sent", sent)
 
     def write(self, data: bytes) -> int:
         self.sent += data
         return self.port.write(data)
 
-    def read(self, n: int = 1) -> bytes:
-        return self.port.read(n)
+    def __getattr__(self, name):
+        return getattr(self.port, name)
 
-    @property
-    def in_waiting(self) -> int:
-        return self.port.in_waiting
-
-    @property
-    def timeout(self):
-        return self.port.timeout
-
-    @timeout.setter
-    def timeout(self, value) -> None:
-        self.port.timeout = value
+    def __setattr__(self, name, value) -> None:
+        setattr(self.port, name, value)
 
 
 def record_hil(cfg) -> bytes:
