@@ -9,6 +9,8 @@ Targets (firmware/main.c with a stubbed board, tests/fuzz/fuzz_firmware.c):
     python3 tests/fuzz/targets.py build OUT            build every target into OUT
     python3 tests/fuzz/targets.py run OUT NAME [libFuzzer options ...]
                                                        run one on its seed corpus (a copy in OUT)
+    python3 tests/fuzz/targets.py coverage OUT NAME CORPUS
+                                                       line/branch coverage of main.c by a corpus
 The long run of the README: `run OUT NAME -runs=10000000` for each target.
 """
 from __future__ import annotations
@@ -119,6 +121,29 @@ def run(t: Target, exe: Path, work: Path, options: list[str], timeout: float | N
     return subprocess.run(cmd, capture_output=capture, text=True, timeout=timeout)
 
 
+def coverage(t: Target, out: Path, corpus: Path) -> str:
+    """Line and branch coverage of firmware/main.c and protocol.c by the inputs of `corpus`
+    (llvm-cov over a build with clang's source-based coverage)."""
+    from hemsmc.firmware import FIRMWARE_DIR
+    work = out / f"cov_{t.name}"
+    work.mkdir(parents=True, exist_ok=True)
+    *core, harness = build_commands(t, generate(t.real, out), work)
+    def plain(cmd):                   # coverage without the sanitizers
+        return [x for x in cmd if not x.startswith(("-fsanitize", "-fno-sanitize"))]
+
+    for c in core:
+        subprocess.run(plain(c), check=True, capture_output=True)
+    subprocess.run(plain(harness) + ["-fsanitize=fuzzer", "-fprofile-instr-generate", "-fcoverage-mapping"],
+                   check=True, capture_output=True)
+    raw = work / "cov.profraw"
+    subprocess.run([str(work / t.name), "-runs=0", str(corpus)], env={"LLVM_PROFILE_FILE": str(raw)},
+                   check=True, capture_output=True)
+    subprocess.run(["llvm-profdata", "merge", "-o", str(work / "cov.profdata"), str(raw)], check=True)
+    return subprocess.run(["llvm-cov", "report", str(work / t.name), f"-instr-profile={work / 'cov.profdata'}",
+                           str(FIRMWARE_DIR / "main.c"), str(FIRMWARE_DIR / "protocol.c")],
+                          check=True, capture_output=True, text=True).stdout
+
+
 def main(argv: list[str]) -> int:
     if len(argv) >= 2 and argv[0] == "build":
         for t in TARGETS.values():
@@ -128,6 +153,9 @@ def main(argv: list[str]) -> int:
         out, t = Path(argv[1]), TARGETS[argv[2]]
         exe = out / t.name if (out / t.name).exists() else build(t, out)
         return run(t, exe, out, argv[3:], capture=False).returncode
+    if len(argv) >= 4 and argv[0] == "coverage" and argv[2] in TARGETS:
+        print(coverage(TARGETS[argv[2]], Path(argv[1]), Path(argv[3])))
+        return 0
     print(__doc__, file=sys.stderr)
     return 2
 
