@@ -196,19 +196,20 @@ def test_a_host_that_stops_reading_neither_stalls_nor_silences_the_firmware(firm
 
 
 def _closed_loop(cfg, firmware, periods: int, pause_at: int | None, hold_s: float = 0.15):
-    """A lockstep session with the numpy plant; optionally the host falls silent at `pause_at`
-    until the firmware goes safe and `hold_s` more, then learns from SAFE_HELD how many periods the
-    DAC held the safe code, steps its plant through them and resumes. Returns per-period max
-    |eps - eps_ref| / amplitude."""
+    """A lockstep session with the numpy plant over `periods` control periods of reference time;
+    optionally the host falls silent at period `pause_at` until the firmware goes safe and `hold_s`
+    more, learns from SAFE_HELD how many periods the DAC held the safe code, steps its plant through
+    them and resumes where the reference is then. Returns max |eps - eps_ref| / amplitude of each
+    period of reference time (NaN while held) and the periods held."""
     h, n = cfg.simulation.h, cfg.simulation.control_period
     T = h * n
     plant = Plant(cfg)
-    err = np.zeros(periods)
-    shift = 0                                  # periods the plant spent in the hold
+    err = np.full(periods, np.nan)
+    held_periods = 0
     with RawTarget(firmware) as tg:
         tg.hello()
-        seq = 1
-        for p in range(periods):
+        seq, p = 1, 0
+        while p < periods:
             seq = seq % 250 + 1
             if p == pause_at:
                 tg.report(P.SAFE, timeout=SAFE_S + 1.0)
@@ -219,23 +220,29 @@ def _closed_loop(cfg, firmware, periods: int, pause_at: int | None, hold_s: floa
                 E = float(dac_field(cfg, np.array([code]))[0])
                 for _ in range(held_periods * n):
                     plant.advance(E)
-                shift += held_periods
+                p += held_periods
                 seq = seq % 250 + 1
-            t_k = (p + shift) * T
+                continue
+            t_k = p * T
             r = response(tg.request(P.UPDATE, seq, update_body(plant.eps, *reference_strain(cfg, t_k), True)))
+            e = 0.0
             for i in range(n):
                 eps, _ = plant.advance(r["field"])
-                err[p] = max(err[p], abs(eps - reference_strain(cfg, t_k + (i + 1) * h)[0]))
-    return err / cfg.reference.amplitude
+                e = max(e, abs(eps - reference_strain(cfg, t_k + (i + 1) * h)[0]))
+            err[p] = e / cfg.reference.amplitude
+            p += 1
+    return err, held_periods
 
 
 def test_a_session_that_went_safe_and_resumed_tracks_as_well_as_one_that_never_did(firmware, cfg):
     """While safe, the firmware advances its inverse model at the safe code for every control period
     the DAC holds it (and restarts the law's one-period memory), so control resumes from the
-    actuator's real state. Without that, the error after resuming is 35 % larger and stays so."""
-    periods, pause = 250, 100
-    never = _closed_loop(cfg, firmware, periods, None)
-    resumed = _closed_loop(cfg, firmware, periods, pause)
+    actuator's real state. Compared over the same stretch of reference after the resume; without
+    the advance the error there was 17 % to 95 % larger, without the law's restart 80 % to 96 %."""
+    periods, pause = 400, 100
+    never, _ = _closed_loop(cfg, firmware, periods, None)
+    resumed, held = _closed_loop(cfg, firmware, periods, pause, hold_s=0.15)
     np.testing.assert_array_equal(never[:pause], resumed[:pause])
-    after = slice(pause + 5, periods)          # from 5 periods (5 ms) after the resume
+    assert 100 < held < 250
+    after = slice(pause + held + 5, periods)   # from 5 periods (5 ms) after the resume
     assert resumed[after].max() <= 1.10 * never[after].max()
