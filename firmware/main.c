@@ -46,7 +46,7 @@ static uint8_t cache_request[HEMSMC_FRAME_MAX];
 static size_t cache_len;
 
 static int safe;                      /* the DAC holds the safe code */
-static int armed;                     /* the watchdog is running (a committed update since boot) */
+static int armed;                     /* the watchdog runs: a committed update since boot or HELLO */
 static int holding;                   /* safe after silence: the model follows the held code */
 static uint32_t held_periods;         /* control periods of the current hold */
 static uint16_t held_code;            /* the code it held, for its report */
