@@ -195,10 +195,14 @@ def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
     config or real type."""
     session = random.getrandbits(32)
     body = link.request(P.HELLO, struct.pack("<I", session))
-    if len(body) >= 2 and struct.unpack_from("<H", body)[0] != P.PROTOCOL_VERSION:
-        raise ConfigMismatch(f"firmware speaks protocol {struct.unpack_from('<H', body)[0]}, "
-                             f"the host {P.PROTOCOL_VERSION}")
-    hello = P.parse_hello(body)
+    try:
+        hello = P.parse_hello(body)
+    except P.ProtocolError as exc:
+        version = struct.unpack_from("<H", body)[0] if len(body) >= 2 else None
+        if version is not None and version != P.PROTOCOL_VERSION:
+            raise ConfigMismatch(f"{exc}: the firmware speaks protocol {version}, the host "
+                                 f"{P.PROTOCOL_VERSION} (rebuild it)") from None
+        raise
     if hello.session != session:
         raise LinkError(f"HELLO_ACK of session {hello.session:08x}, this session is {session:08x}")
     if hello.protocol != P.PROTOCOL_VERSION:

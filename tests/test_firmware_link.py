@@ -26,7 +26,7 @@ UPDATE_LEN = 1 + 3 * 4        # float core
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load(SAMPLED1, f"link.safe_timeout={SAFE_S}")
+    return load(SAMPLED1, f"link.safe_timeout={SAFE_S}", "link.timeout=0.02", "link.retries=3")
 
 
 @pytest.fixture(scope="module")
