@@ -15,7 +15,7 @@ from tools import require_tool
 sys.path.insert(0, str(Path(__file__).resolve().parent / "fuzz"))
 import targets  # noqa: E402
 
-SMOKE_S = 5                    # per target; the long run is documented, not part of the suite
+SMOKE_S = 3                    # per target (two at a time); the long run is documented, not in the suite
 
 
 @pytest.fixture(scope="module")

@@ -92,7 +92,7 @@ def write(directory: Path, data: bytes) -> None:
 def main() -> None:
     for real in ("float", "double"):
         cfg = config.load(CONFIG, [f"firmware.real={real}", "simulation.steps=60", "link.safe_timeout=0.05",
-                                          "link.timeout=0.01", "link.retries=3"])
+                                          "link.timeout=0.02", "link.retries=1"])
         hil = record_hil(cfg)
         frames = payloads(hil)
         stream_dir, handlers_dir = HERE / "corpus" / f"stream_{real}", HERE / "corpus" / f"handlers_{real}"

@@ -53,7 +53,7 @@ TARGETS = {t.name: t for t in [
 # handling of its input, which does not depend on the node counts, at several times the speed.
 FUZZ_OVERRIDES = ["quadrature.n_Fc=8", "quadrature.n_EI=8", "firmware.n_Fc=4", "firmware.accuracy=0.1",
                   "simulation.h=1e-3",
-                  "link.safe_timeout=0.05", "link.timeout=0.01", "link.retries=3"]
+                  "link.safe_timeout=0.05", "link.timeout=0.02", "link.retries=1"]
 
 
 def load_config(real: str):
