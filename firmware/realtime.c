@@ -117,11 +117,14 @@ static int send_frame(uint8_t type, uint8_t seq, size_t body_len)
     return 1;
 }
 
+/* the ERROR body of main.c: error, type of the request, field, expected length (none named here) */
 static void send_error(uint8_t seq, uint8_t error, uint8_t type)
 {
     msg[2] = error;
     msg[3] = type;
-    send_frame(HEMSMC_MSG_ERROR, seq, 2);
+    msg[4] = HEMSMC_FIELD_NONE;
+    msg[5] = HEMSMC_FIELD_NONE;
+    send_frame(HEMSMC_MSG_ERROR, seq, 4);
 }
 
 void hemsmc_rt_init(void)
@@ -454,6 +457,7 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
     case HEMSMC_MSG_RT_STATUS:
         report(seq);
         break;
+    case HEMSMC_MSG_HELLO:            /* a new session would reset the core under the running loop */
     case HEMSMC_MSG_UPDATE:
     case HEMSMC_MSG_SIM_START:
     case HEMSMC_MSG_SIM_PERIOD:

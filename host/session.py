@@ -140,7 +140,12 @@ class Link:
             return None
         if msg_type == P.ERROR:
             code = body[0] if body else 0
-            raise LinkError(f"target error: {P.ERRORS.get(code, f'code {code}')}")
+            where = ""
+            if len(body) >= 4 and body[2] == 0xFE:
+                where = f" (body of message 0x{body[1]:02x} must be {body[3]} bytes)"
+            elif len(body) >= 4 and body[2] != 0xFF:
+                where = f" (message 0x{body[1]:02x}, field at body byte {body[2]})"
+            raise LinkError(f"target error: {P.ERRORS.get(code, f'code {code}')}{where}")
         if msg_type != want:
             self.stats.stale_frames += 1
             return None
@@ -186,8 +191,20 @@ def hello_differences(hello: P.Hello, cfg: Config) -> str:
 
 
 def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
-    """HELLO: refuse firmware of another protocol, config or real type."""
-    hello = P.parse_hello(link.request(P.HELLO))
+    """HELLO: a new session (the firmware resets its core); refuse firmware of another protocol,
+    config or real type."""
+    session = random.getrandbits(32)
+    body = link.request(P.HELLO, struct.pack("<I", session))
+    try:
+        hello = P.parse_hello(body)
+    except P.ProtocolError as exc:
+        version = struct.unpack_from("<H", body)[0] if len(body) >= 2 else None
+        if version is not None and version != P.PROTOCOL_VERSION:
+            raise ConfigMismatch(f"{exc}: the firmware speaks protocol {version}, the host "
+                                 f"{P.PROTOCOL_VERSION} (rebuild it)") from None
+        raise
+    if hello.session != session:
+        raise LinkError(f"HELLO_ACK of session {hello.session:08x}, this session is {session:08x}")
     if hello.protocol != P.PROTOCOL_VERSION:
         raise ConfigMismatch(f"firmware speaks protocol {hello.protocol}, the host {P.PROTOCOL_VERSION}")
     if hello.config_id != config_id(cfg):

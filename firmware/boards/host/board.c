@@ -1,21 +1,28 @@
 /* Host board: the firmware as a POSIX process. UART = stdin/stdout (a pipe or a pty), tick =
  * CLOCK_MONOTONIC in microseconds, DAC = a variable. End of input ends the process. Output goes
- * through a transmit queue to a non-blocking stdout: a host that stops reading never stalls
- * the firmware (the queue fills and the firmware drops and counts frames).
+ * through a transmit queue: a host that stops reading never stalls the firmware (the queue fills
+ * and the firmware drops and counts frames).
  *
- * Control timer: a POSIX interval timer on CLOCK_MONOTONIC delivering SIGALRM; the kernel keeps the
- * period on its own grid (no drift), and the handler interrupts the main loop as a timer interrupt
- * does on an MCU (the signal is blocked while its handler runs, so a tick never nests). Strain
- * sensor: the virtual actuator, the converged plant of hemsmc_plant.c, stepped in the handler one
- * control period (control_period substeps) with the code the DAC holds, after the tick. */
+ * POSIX has no per-call non-blocking write to a pipe or a tty, and O_NONBLOCK on stdout would change
+ * the open file for every process sharing it (a shell's terminal left non-blocking, a wrapper that
+ * reads the same pty seeing EAGAIN). So stdout stays blocking: the queue is written only when poll
+ * says stdout takes bytes, and a one-shot interval timer cuts a write that would still wait after
+ * WRITE_LIMIT_US (EINTR or a partial count; the rest stays queued). A pass never waits longer.
+ *
+ * Control timer: a POSIX interval timer on CLOCK_MONOTONIC delivering SIGRTMIN (SIGALRM is the write
+ * limit's); the kernel keeps the period on its own grid (no drift), and the handler interrupts the
+ * main loop as a timer interrupt does on an MCU (the signal is blocked while its handler runs, so a
+ * tick never nests). Strain sensor: the virtual actuator, the converged plant of hemsmc_plant.c,
+ * stepped in the handler one control period (control_period substeps) with the code the DAC holds,
+ * after the tick. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
-#include <fcntl.h>
 #include <poll.h>
 #include <sched.h>
 #include <signal.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/time.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -34,6 +41,21 @@ static hemsmc_txq txq;
 static size_t in_len, in_pos;
 static volatile uint32_t dac_code;
 
+#define WRITE_LIMIT_US 200
+
+static void on_alarm(int sig)
+{
+    (void)sig;                        /* only there to interrupt a write */
+}
+
+static void write_limit(long us)
+{
+    struct itimerval t;
+    memset(&t, 0, sizeof t);
+    t.it_value.tv_usec = us;
+    setitimer(ITIMER_REAL, &t, NULL);
+}
+
 void hemsmc_hal_init(void)
 {
     struct termios t;
@@ -45,7 +67,12 @@ void hemsmc_hal_init(void)
         t.c_cflag |= CS8;
         tcsetattr(0, TCSANOW, &t);
     }
-    fcntl(1, F_SETFL, fcntl(1, F_GETFL) | O_NONBLOCK);
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_alarm;         /* no SA_RESTART: the alarm ends a blocked write */
+    sigemptyset(&sa.sa_mask);
+    sigaction(SIGALRM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);         /* a reader that is gone shows as EPIPE */
     hemsmc_txq_init(&txq, tx_storage, sizeof tx_storage);
 }
 
@@ -100,12 +127,18 @@ void hemsmc_hal_poll(void)
     const uint8_t *data;
     size_t n;
     while ((n = hemsmc_txq_peek(&txq, &data)) > 0) {
-        const ssize_t w = write(1, data, n);
+        struct pollfd p;
+        ssize_t w;
+        p.fd = 1;
+        p.events = POLLOUT;
+        if (poll(&p, 1, 0) <= 0 || !(p.revents & (POLLOUT | POLLERR | POLLHUP)))
+            return;              /* the reader is behind: keep the bytes queued */
+        write_limit(WRITE_LIMIT_US);
+        w = write(1, data, n);
+        write_limit(0);
         if (w < 0) {
-            if (errno == EINTR)
-                continue;
-            if (errno == EAGAIN || errno == EWOULDBLOCK)
-                return;          /* the reader is behind: keep the bytes queued */
+            if (errno == EINTR || errno == EAGAIN)
+                return;          /* it would have waited: the rest on a later pass */
             exit(1);             /* the reader is gone */
         }
         hemsmc_txq_pop(&txq, (size_t)w);
@@ -218,12 +251,12 @@ void hemsmc_hal_control_timer_start(uint32_t rate_hz)
     sa.sa_handler = on_control_timer;
     sigemptyset(&sa.sa_mask);
     sa.sa_flags = SA_RESTART;
-    sigaction(SIGALRM, &sa, NULL);
+    sigaction(SIGRTMIN, &sa, NULL);
     if (!control_timer_made) {
         struct sigevent sev;
         memset(&sev, 0, sizeof sev);
         sev.sigev_notify = SIGEV_SIGNAL;
-        sev.sigev_signo = SIGALRM;
+        sev.sigev_signo = SIGRTMIN;
         if (timer_create(CLOCK_MONOTONIC, &sev, &control_timer) != 0)
             exit(3);
         control_timer_made = 1;
