@@ -357,7 +357,10 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 n = size - pos;
             switch (op) {
             case 0:               /* a payload of n bytes, framed with a correct CRC */
-                if (n >= 2 && n <= HEMSMC_FRAME_MAX) {
+                /* the real-time messages (realtime.c) are outside this harness's model of the
+                 * lockstep link: a run takes the DAC and refuses lockstep messages */
+                if (n >= 2 && n <= HEMSMC_FRAME_MAX
+                    && !(data[pos] >= HEMSMC_MSG_RT_START && data[pos] <= HEMSMC_MSG_RT_STATUS)) {
                     frame_len = hemsmc_frame_encode(data + pos, n, frame);
                     feed(frame, frame_len);
                 }

@@ -74,7 +74,7 @@ def build_commands(t: Target, gen_dir: Path, out: Path, main_dir: Path | None = 
                    core_from: Path | None = None) -> list[list[str]]:
     """The generated core (and plant) is compiled with the sanitizers but without coverage: the
     fuzzer explores the firmware's handling of its input, and the core's inner loops would only
-    slow it down; main.c, protocol.c and the harness get both. main_dir: another main.c to build
+    slow it down; main.c, protocol.c, realtime.c and the harness get both. main_dir: another main.c to build
     (the tests' mutants); core_from: a build directory whose core objects to link instead."""
     from hemsmc.firmware import FIRMWARE_DIR
     from hemsmc.host.build import frame_max
@@ -93,7 +93,8 @@ def build_commands(t: Target, gen_dir: Path, out: Path, main_dir: Path | None = 
             continue
         cmds.append([*common, "-O2", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
                      *defs, "-c", str(src), "-o", str(obj)])
-    cmds.append([*common, *SANITIZERS, *defs, str(FIRMWARE_DIR / "protocol.c"), str(HERE / "fuzz_firmware.c"),
+    cmds.append([*common, *SANITIZERS, *defs, str(FIRMWARE_DIR / "protocol.c"), str(FIRMWARE_DIR / "realtime.c"),
+                 str(HERE / "fuzz_firmware.c"),
                  *objects, "-lm", "-o", str(out / t.name)])
     return cmds
 
