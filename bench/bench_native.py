@@ -2,10 +2,12 @@
 
     python3 bench/bench_native.py [--config configs/paper_case1.toml]
 
-1. The paper's run (5000 steps), both schemes: numpy reference engine vs the native engine
-   (generated C, double and float, own plant; build time excluded), rows discarded. The native wall
-   time includes the Python side (framing, pty); the C-side compute is the sum of the ticks the
-   firmware reports.
+1. The paper's run (5000 steps), both schemes, side by side: the numpy reference engine (rows
+   discarded) vs the native engine (generated C, double and float, own plant and core in one batch
+   process; build time excluded) returning every row as columns (NativeEngine.columns), and the
+   same with a Python dict per row (NativeEngine.execute, what log.csv is written from). The native
+   wall time includes the process start and the Python side; the C side is the sum of the
+   microseconds the process reports per period. Each native time is the best of --repeat runs.
 2. One control update: the numpy reference controller (the config's quadrature), its numpy twin
    on the core's reduced tables, and the C core (bench/c/core_bench.c, -O2), in microseconds.
 """
@@ -36,6 +38,19 @@ def timed_run(engine, cfg, scheme):
     return time.perf_counter() - start, stats
 
 
+def timed_columns(engine, cfg, scheme, repeat):
+    engine.prepare(cfg)
+    best = None
+    for _ in range(repeat):
+        start = time.perf_counter()
+        stats, cols = engine.columns(cfg, scheme)
+        wall = time.perf_counter() - start
+        assert cols["t"].size == cfg.simulation.steps
+        if best is None or wall < best[0]:
+            best = (wall, stats)
+    return best
+
+
 def per_update_numpy(controller, cfg, n=300):
     T = cfg.simulation.h * cfg.simulation.control_period
     start = time.perf_counter()
@@ -59,17 +74,20 @@ def per_update_c(cfg, workdir: Path, n=20000) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper_case1.toml"))
+    ap.add_argument("--repeat", type=int, default=5, help="native runs per case, the best is kept")
     args = ap.parse_args()
-    print("paper's run, 5000 steps (rows discarded, build excluded)")
+    print("paper's run, 5000 steps (build excluded)")
     for scheme, law in (("paper", "paper"), ("sampled", "discrete")):
         cfg = config.load(args.config, [f"controller.law={law}"])
         t_np, _ = timed_run(ReferenceEngine(), cfg, scheme)
         for real in ("double", "float"):
             c = config.load(args.config, [f"controller.law={law}", f"firmware.real={real}"])
-            t_c, stats = timed_run(NativeEngine(), c, scheme)
+            t_c, stats = timed_columns(NativeEngine(), c, scheme, args.repeat)
+            t_rows, _ = timed_run(NativeEngine(), c, scheme)
             c_side = sum(stats.update_cost) * 1e-6
-            print(f"  scheme {scheme:7s} law {law:8s} numpy {t_np:6.3f} s | native {real:6s} {t_c:6.3f} s "
-                  f"(C side {c_side:6.3f} s) | ratio {t_np / t_c:6.1f}x wall, {t_np / c_side:7.1f}x C side")
+            print(f"  scheme {scheme:7s} law {law:8s} numpy {t_np:6.3f} s | native {real:6s} {t_c:6.4f} s "
+                  f"(C side {c_side:6.4f} s; dict per row {t_rows:6.4f} s) | ratio {t_np / t_c:6.1f}x wall, "
+                  f"{t_np / c_side:6.1f}x C side, {t_np / t_rows:5.1f}x with dict rows")
     print("one control update (sampled loop, 8 bisection trials)")
     cfg = config.load(args.config)
     ref = per_update_numpy(ReferenceController(cfg), cfg)

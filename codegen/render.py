@@ -14,7 +14,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from .config import Config, dac_field
+from .config import Config, dac_field, to_dict
 from .model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
 from .tables import CoreTables, choose_core_tables
 
@@ -42,10 +42,23 @@ def c_float(x) -> str:
     v = to_float32(x)
     if not np.isfinite(v):
         raise ValueError(f"non-finite value {x!r} cannot be a C literal")
-    text = "%.9g" % float(v)
+    return _float_literal(float(v))
+
+
+def _float_literal(v: float) -> str:
+    """%.9g + f of a value that is already a float32."""
+    text = "%.9g" % v
     if not any(ch in text for ch in ".e"):
         text += ".0"
     return text + "f"
+
+
+def c_float_array(values) -> str:
+    """The float literals of an array, narrowed in one numpy call (c_float of each element)."""
+    v = to_float32(values)
+    if not np.all(np.isfinite(v)):
+        raise ValueError("non-finite value cannot be a C literal")
+    return _array(v.ravel().tolist(), _float_literal)
 
 
 def _array(values, fmt, per_line: int = 6) -> str:
@@ -58,7 +71,8 @@ def environment(real: str) -> jinja2.Environment:
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,
                              autoescape=False)
     c_real = c_float if real == "float" else c_double
-    env.filters.update(c_real=c_real, c_double=c_double, c_array=lambda v: _array(v, c_real),
+    c_real_array = c_float_array if real == "float" else (lambda v: _array(v, c_double))
+    env.filters.update(c_real=c_real, c_double=c_double, c_array=c_real_array,
                        c_double_array=lambda v: _array(v, c_double),
                        c_int_array=lambda v: _array(v, lambda x: str(int(x)), 16))
     return env
@@ -71,7 +85,24 @@ class Generated:
     report: dict
 
 
+_PLANT_SECTIONS = ("material", "densities", "quadrature", "actuator", "dac", "simulation", "initial", "poling")
+_plant_contexts: dict = {}
+
+
 def plant_context(cfg: Config) -> dict:
+    """The plant's template values. They depend on the sections in _PLANT_SECTIONS only (not on the
+    inverse model, the controller or the firmware), so configs that differ elsewhere (a sweep over
+    the inverse model) share one, kept for the process's last few plants."""
+    d = to_dict(cfg)
+    key = json.dumps({s: d[s] for s in _PLANT_SECTIONS}, sort_keys=True)
+    if key not in _plant_contexts:
+        if len(_plant_contexts) >= 4:
+            _plant_contexts.pop(next(iter(_plant_contexts)))
+        _plant_contexts[key] = _plant_context(cfg)
+    return _plant_contexts[key]
+
+
+def _plant_context(cfg: Config) -> dict:
     model = plant_model(cfg)
     init = prepared_state(model, cfg)
     slope, offset = switching_force_coefficients(cfg.material)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -36,6 +37,13 @@ def reference_strain(cfg: Config, t: float) -> tuple[float, float]:
     r = cfg.reference
     w = 2 * math.pi * r.frequency
     return r.offset + r.amplitude * math.sin(w * t), r.amplitude * w * math.cos(w * t)
+
+
+def reference_strains(cfg: Config, t: np.ndarray) -> np.ndarray:
+    """eps_d at many times: the same numbers as reference_strain (math.sin, the same operations)."""
+    r = cfg.reference
+    w = 2 * math.pi * r.frequency
+    return r.offset + r.amplitude * np.array([math.sin(w * x) for x in np.asarray(t, dtype=float).tolist()])
 
 
 class Plant:

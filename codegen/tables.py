@@ -153,20 +153,24 @@ class TableModel:
         return PhaseFractions(self.t.init_plus.copy(), self.t.init_minus.copy())
 
 
-def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray) -> float:
+def period_strains(model, codes: np.ndarray, dac_field_of: np.ndarray) -> np.ndarray:
+    """eps_mat of a PeriodModel after each period of a code sequence, from its prepared state."""
+    state, out = model.initial_state(), np.empty(len(codes))
+    for k, code in enumerate(codes):
+        state = model.advance(state, int(code))
+        out[k] = model.strain(state, float(dac_field_of[code]))
+    return out
+
+
+def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray,
+                       reference: np.ndarray | None = None) -> float:
     """max |eps_mat(core) - eps_mat(plant)| / max |eps_mat(plant)| over a code sequence, one period per code,
     both from their prepared states. The plant here has the inverse model's densities, so this is
-    quadrature error only."""
-    core = TableModel(tables)
-    ref = HemPeriod(plant, cfg)
-    s_core, s_ref = core.initial_state(), ref.initial_state()
-    err, scale = 0.0, 0.0
-    for code in codes:
-        E = float(tables.dac_field[code])
-        s_core, s_ref = core.advance(s_core, int(code)), ref.advance(s_ref, int(code))
-        a, b = core.strain(s_core, E), ref.strain(s_ref, E)
-        err, scale = max(err, abs(a - b)), max(scale, abs(b))
-    return err / scale
+    quadrature error only. `reference`: the plant's period_strains over `codes`, when the caller keeps them."""
+    if reference is None:
+        reference = period_strains(HemPeriod(plant, cfg), codes, tables.dac_field)
+    core = period_strains(TableModel(tables), codes, tables.dac_field)
+    return float(np.max(np.abs(core - reference)) / np.max(np.abs(reference)))
 
 
 def study_codes(cfg: Config, cycles: int = 2) -> np.ndarray:
@@ -185,13 +189,15 @@ def choose_core_tables(cfg: Config) -> CoreTables:
                                                       sigma_I_error=0.0))
     plant = plant_model(ref_cfg)
     codes = study_codes(cfg)
+    # the plant's side of the study is the same for every candidate: computed once
+    reference = period_strains(HemPeriod(plant, cfg), codes, dac_field(cfg, np.arange(cfg.dac_levels)))
     ppp = cfg.quadrature.points_per_panel
     candidates = [cfg.firmware.n_Fc] if cfg.firmware.n_Fc else [n for n in FC_CANDIDATES if n % ppp == 0]
     built = {}
 
     def error_of(n):
         built[n] = build_core_tables(cfg, n)
-        return core_forward_error(cfg, built[n], plant, codes)
+        return core_forward_error(cfg, built[n], plant, codes, reference)
 
     # an explicit firmware.n_Fc is taken whatever its error (reported)
     n, study = first_meeting(candidates, error_of, math.inf if cfg.firmware.n_Fc else cfg.firmware.accuracy)

@@ -1,10 +1,14 @@
 """Build the firmware: generate the core for a config, compile it, cache the result by hash.
 
 Targets: ``host`` (the system cc; a POSIX process that speaks the protocol on
-stdin/stdout and carries the simulated plant for native closed-loop runs) and
-``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M4F image for QEMU). The cache key
-covers the config hash, the real type, the target, the compiler and every
-template and firmware source, so a change to any of them rebuilds.
+stdin/stdout and carries the simulated plant), ``sim`` (the system cc; the same
+core and plant as a batch process for native closed-loop runs,
+firmware/boards/host/sim_batch.c) and ``mps2-an386`` (arm-none-eabi-gcc, a
+Cortex-M4F image for QEMU). The cache key covers the config hash, the real type,
+the target, the compiler and every template and firmware source, so a change to
+any of them rebuilds. Host objects are cached apart, by their preprocessed text
+and flags: configs that differ only in the core (a sweep over the inverse model)
+recompile the core and reuse the plant and firmware objects.
 """
 from __future__ import annotations
 
@@ -24,6 +28,7 @@ WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
 FLOAT_WARNINGS = ["-Wdouble-promotion", "-Wfloat-conversion"]
 FIRMWARE_SOURCES = ("main.c", "protocol.c")
 BOARD_COMMON = ("txq.c",)   # shared by the boards (their Makefiles add it themselves)
+BINARIES = {"host": "hemsmc_native", "sim": "hemsmc_sim", "mps2-an386": "hemsmc.elf"}
 
 
 class BuildError(RuntimeError):
@@ -55,10 +60,10 @@ def warning_flags(real: str) -> list[str]:
 
 
 def find_compiler(target: str) -> str:
-    name = os.environ.get("CC", "cc") if target == "host" else "arm-none-eabi-gcc"
+    name = "arm-none-eabi-gcc" if target == "mps2-an386" else os.environ.get("CC", "cc")
     path = shutil.which(name)
     if path is None:
-        hint = ("install a C compiler (e.g. apt-get install gcc)" if target == "host" else
+        hint = ("install a C compiler (e.g. apt-get install gcc)" if target != "mps2-an386" else
                 "apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi")
         raise BuildError(f"no compiler '{name}' for target {target}: {hint}")
     return path
@@ -83,25 +88,26 @@ def _sources_digest() -> str:
     return h.hexdigest()
 
 
-def build(cfg: Config, target: str = "host", cache: Path | None = None) -> Build:
-    """Generate and compile (or reuse the cached build of) cfg for `target`."""
-    if target not in ("host", "mps2-an386"):
-        raise BuildError(f"target {target!r}: must be 'host' or 'mps2-an386'")
+def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=None) -> Build:
+    """Generate and compile (or reuse the cached build of) cfg for `target`; `tables`: the core's
+    tables (codegen.tables.choose_core_tables of cfg) when the caller has them."""
+    if target not in BINARIES:
+        raise BuildError(f"target {target!r}: must be one of {', '.join(map(repr, BINARIES))}")
     cc = find_compiler(target)
     extra = sanitize_flags() if target == "host" else []
     key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
     directory = Path(cache or cache_root()) / f"{target}-{key}"
-    binary = directory / ("hemsmc_native" if target == "host" else "hemsmc.elf")
+    binary = directory / BINARIES[target]
     report_path = directory / "gen" / "hemsmc_report.json"
     if binary.exists() and report_path.exists():
         return Build(target, directory, binary, json.loads(report_path.read_text()))
-    gen = render.generate(cfg, plant=(target == "host"))
+    gen = render.generate(cfg, plant=(target != "mps2-an386"), tables=tables)
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render.write(gen, tmp / "gen")
     try:
-        if target == "host":
-            _compile_host(cfg, cc, tmp)
+        if target != "mps2-an386":
+            _compile_host(cfg, cc, tmp, target, Path(cache or cache_root()) / "obj")
         else:
             _compile_mcu(cfg, tmp)
             gen.report["size"] = elf_size(tmp / "hemsmc.elf")
@@ -120,13 +126,32 @@ def _run(cmd: list[str], cwd: Path) -> None:
         raise BuildError(f"compile failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}")
 
 
-def _compile_host(cfg: Config, cc: str, directory: Path) -> None:
+def _compile_host(cfg: Config, cc: str, directory: Path, target: str, objects: Path) -> None:
     fw = FIRMWARE_DIR
-    cmd = [cc, *warning_flags(cfg.firmware.real), *sanitize_flags(), "-O2", "-DHEMSMC_WITH_PLANT",
-           f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}", "-Igen", f"-I{fw}",
-           "gen/hemsmc_core.c", "gen/hemsmc_plant.c", *[str(fw / s) for s in FIRMWARE_SOURCES + BOARD_COMMON],
-           str(fw / "boards" / "host" / "board.c"), "-lm", "-o", "hemsmc_native"]
-    _run(cmd, directory)
+    flags = [*warning_flags(cfg.firmware.real), *sanitize_flags(), "-O2", "-Igen", f"-I{fw}"]
+    if target == "host":
+        flags += ["-DHEMSMC_WITH_PLANT", f"-DHEMSMC_FRAME_MAX={frame_max(cfg)}"]
+        sources = [*(fw / s for s in FIRMWARE_SOURCES + BOARD_COMMON), fw / "boards" / "host" / "board.c"]
+    else:
+        sources = [fw / "boards" / "host" / "sim_batch.c"]
+    objs = [_object(cc, flags, src, directory, objects)
+            for src in [directory / "gen" / "hemsmc_core.c", directory / "gen" / "hemsmc_plant.c", *sources]]
+    _run([cc, *sanitize_flags(), *map(str, objs), "-lm", "-o", BINARIES[target]], directory)
+
+
+def _object(cc: str, flags: list[str], source: Path, directory: Path, objects: Path) -> Path:
+    """One translation unit compiled, or the cached object of the same preprocessed text and flags."""
+    pre = subprocess.run([cc, *flags, "-E", "-P", str(source)], cwd=directory, capture_output=True)
+    if pre.returncode != 0:
+        raise BuildError(f"compile failed ({cc} -E {source.name}):\n{pre.stderr.decode(errors='replace')}")
+    key = hashlib.sha256("|".join([cc, *flags]).encode() + b"\0" + pre.stdout).hexdigest()[:24]
+    obj = objects / f"{source.stem}-{key}.o"
+    if not obj.exists():
+        objects.mkdir(parents=True, exist_ok=True)
+        tmp = obj.with_name(obj.name + f".tmp{os.getpid()}")
+        _run([cc, *flags, "-c", str(source), "-o", str(tmp)], directory)
+        os.replace(tmp, obj)
+    return obj
 
 
 def _compile_mcu(cfg: Config, directory: Path) -> None:

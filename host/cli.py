@@ -281,6 +281,13 @@ def cmd_configs(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep.run import run_sweep
+    run_sweep(args.config, args.set, args.spec, Path(args.out), scheduler=args.scheduler, workers=args.workers,
+              samples=args.samples, force=args.force)
+    return 0
+
+
 def _summary(metrics: dict, out: Path) -> None:
     from .report.text import run_line
     print(run_line(metrics))
@@ -370,6 +377,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--copy", nargs=2, metavar=("NAME", "DEST"),
                    help="copy shipped config NAME to DEST (a directory or a new file name)")
     p.set_defaults(func=cmd_configs)
+
+    p = sub.add_parser("sweep", help="robustness sweep on dask: one run per sample -> results.csv, summary.md")
+    _add_config(p)
+    p.add_argument("--spec", required=True, help="sweep spec TOML (see configs/sweep_case1_densities.toml)")
+    p.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler, e.g. tcp://host:8786 "
+                                                          "(default: a LocalCluster)")
+    p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the cores)")
+    p.add_argument("--samples", type=int, help="sample count (overrides the spec's)")
+    p.add_argument("--force", action="store_true", help="start over in an --out of another spec or base config")
+    p.set_defaults(func=cmd_sweep)
     return parser
 
 

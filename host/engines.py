@@ -1,25 +1,42 @@
 """Engines: who computes the closed loop of a run.
 
 * ``numpy``  — the reference controller and plant (codegen).
-* ``native`` — the generated C, host-compiled: its own plant and core in one process, fed the
-  reference over the frame protocol on a pty, answering one SIM_ROWS frame per control period.
+* ``native`` — the generated C, host-compiled: its own plant and core in one batch process
+  (target ``sim``), given the whole reference on a pipe up front and answering one fixed-size
+  record per control period, read in bulk (no framing, no lockstep).
 * a controller on a link (HIL, host/hil.py) — the firmware's core; the plant is the numpy reference.
 
 Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats``.
 """
 from __future__ import annotations
 
+import os
+import select
+import struct
+import subprocess
+import threading
 from pathlib import Path
+
+import numpy as np
 
 from hemsmc.codegen.config import Config
 from hemsmc.codegen.control import ReferenceController
-from hemsmc.codegen.simulate import RunStats, reference_strain, run
+from hemsmc.codegen.simulate import LOG_COLUMNS, RunStats, reference_strain, reference_strains, run
 
-from .build import build, frame_max
+from . import protocol as P
+from .build import build
 from .progress import phase
-from .protocol import ProtocolError
-from .session import Link, LinkError, NativeSimulation, explain_failure
-from .transport import native_pty
+from .session import LinkError, TargetLost, explain_failure
+from .transport import stop_process
+
+_BATCH_HEAD = [("status", "u1"), ("evaluations", "u1"), ("cycle", "u1"), ("cap", "u1"), ("code", "<u2"),
+               ("iterations", "<u2"), ("micros", "<u4"), ("pad", "<u4"), ("field", "<f8"), ("u", "<f8"),
+               ("s", "<f8"), ("eps_mat_est", "<f8"), ("residual_kept", "<f8")]
+
+
+def batch_dtype(period: int) -> np.dtype:
+    """One record of firmware/boards/host/sim_batch.c: a control period."""
+    return np.dtype(_BATCH_HEAD + [("eps", "<f8", (period,)), ("eps_mat", "<f8", (period,))])
 
 
 class ReferenceEngine:
@@ -56,52 +73,117 @@ class NativeEngine:
 
     def __init__(self, cache: Path | None = None):
         self.cache = cache
-        self.link_stats = None
         self._built = None
 
     def prepare(self, cfg: Config) -> Path:
-        """Generate and compile (cached by hash): not part of the timed run."""
-        self._built = built(cfg, "host", self.cache, self.name, self._built)
+        """Generate and compile (cached by hash): not part of the timed run. The last build is kept,
+        so the run itself does not even check the build cache again."""
+        self._built = built(cfg, "sim", self.cache, self.name, self._built)
         return self._built[1].binary
 
     def core_info(self, cfg: Config) -> dict:
         return core_info_of(self._built[1].report)
 
-    def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
+    def periods(self, cfg: Config, scheme: str):
+        """Run the batch process; yields arrays of period records (batch_dtype) as they arrive."""
         binary = self.prepare(cfg)          # a cache hit after run_to_dir's prepare
         sim, n = cfg.simulation, cfg.simulation.control_period
-        stats = RunStats()
-        with native_pty(binary, timeout=cfg.link.timeout) as (port, proc):
-            link = Link(port, cfg.link.timeout, cfg.link.retries, frame_max(cfg))
-            try:
-                native = NativeSimulation(link, cfg)
-                native.start(scheme, reference_strain(cfg, 0.0)[0])
-                for k in range(0, sim.steps, n):
-                    t_update = (k + 1) * sim.h if scheme == "paper" else k * sim.h
-                    r = native.period(*reference_strain(cfg, t_update))
-                    _account(stats, r, cfg)
-                    for i in range(n):
-                        t = (k + i + 1) * sim.h
-                        on_row(dict(t=t, eps_ref=reference_strain(cfg, t)[0], eps=r["eps"][i], E=r["field"],
-                                    dac_code=r["code"], u=r["u"], inv_err=r["eps_mat"][i] - r["u"], s=r["s"]))
-                    if progress:
-                        progress(k + n, sim.steps)
-            except (LinkError, ProtocolError) as exc:
-                raise explain_failure(exc, proc) from exc
-            finally:
-                self.link_stats = link.stats.summary()
+        count = sim.steps // n
+        t_update = (np.arange(count) * n + (1 if scheme == "paper" else 0)) * sim.h
+        refs = np.array([reference_strain(cfg, t) for t in t_update.tolist()], dtype="<f8")
+        data = struct.pack("<BdI", 0 if scheme == "paper" else 1, reference_strain(cfg, 0.0)[0], count)
+        data += refs.tobytes()
+        dtype = batch_dtype(n)
+        proc = subprocess.Popen([str(binary)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, start_new_session=True)
+        feeder = threading.Thread(target=_feed, args=(proc.stdin, data), daemon=True)
+        feeder.start()
+        wait = cfg.link.timeout * (cfg.link.retries + 1)
+        buf, done = b"", 0
+        try:
+            fd = proc.stdout.fileno()
+            while done < count:
+                if not select.select([fd], [], [], wait)[0]:
+                    raise TargetLost(f"no answer from the native process for {wait:g} s "
+                                     f"(link.timeout x (link.retries + 1))")
+                chunk = os.read(fd, 1 << 16)
+                if not chunk:
+                    try:
+                        proc.wait(timeout=2.0)
+                    except subprocess.TimeoutExpired:
+                        pass
+                    raise TargetLost(f"native process ended after {done} of {count} periods")
+                buf += chunk
+                whole = len(buf) // dtype.itemsize
+                if whole:
+                    rec = np.frombuffer(buf[:whole * dtype.itemsize], dtype=dtype)
+                    buf = buf[whole * dtype.itemsize:]
+                    ok = rec["status"] == 0
+                    if not ok.all():
+                        yield rec[:int(np.argmin(ok))]
+                        raise LinkError(f"target error: {P.ERRORS[3]}")
+                    done += whole
+                    yield rec
+        except LinkError as exc:
+            raise explain_failure(exc, proc) from exc
+        finally:
+            stop_process(proc)
+            feeder.join(timeout=1.0)
+            for f in (proc.stdin, proc.stdout, proc.stderr):
+                f.close()
+
+    def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
+        stats, h, n = RunStats(), cfg.simulation.h, cfg.simulation.control_period
+        k = 0
+        for rec in self.periods(cfg, scheme):
+            _account(stats, rec, cfg)
+            for code, field, u, s, eps, eps_mat in zip(*(rec[c].tolist() for c in
+                                                         ("code", "field", "u", "s", "eps", "eps_mat"))):
+                for i in range(n):
+                    t = (k + i + 1) * h
+                    on_row(dict(t=t, eps_ref=reference_strain(cfg, t)[0], eps=eps[i], E=field, dac_code=code,
+                                u=u, inv_err=eps_mat[i] - u, s=s))
+                k += n
+            if progress:
+                progress(k, cfg.simulation.steps)
         return stats
 
+    def columns(self, cfg: Config, scheme: str) -> tuple[RunStats, dict]:
+        """The whole run as log columns (LOG_COLUMNS, numpy arrays): the same numbers as execute's
+        rows, without a Python object per row."""
+        stats = RunStats()
+        recs = []
+        for rec in self.periods(cfg, scheme):
+            _account(stats, rec, cfg)
+            recs.append(rec)
+        rec = np.concatenate(recs)
+        n = cfg.simulation.control_period
+        t = np.arange(1, rec.size * n + 1) * cfg.simulation.h
+        per_step = {k: np.repeat(rec[k].astype(float), n) for k in ("field", "code", "u", "s")}
+        cols = dict(t=t, eps_ref=reference_strains(cfg, t), eps=rec["eps"].ravel(), E=per_step["field"],
+                    dac_code=per_step["code"], u=per_step["u"], inv_err=rec["eps_mat"].ravel() - per_step["u"],
+                    s=per_step["s"])
+        return stats, {c: cols[c] for c in LOG_COLUMNS}
 
-def _account(stats: RunStats, r: dict, cfg: Config) -> None:
-    stats.control_updates += 1
-    stats.inverse_evaluations += r["evaluations"]
-    stats.update_cost.append(r["ticks"])
-    stats.fixed_point_iterations += r["iterations"]
-    stats.fixed_point_cycles += int(r["cycle"])
-    stats.fixed_point_cap_hits += int(r["cap"])
-    if r["residual_kept"] > cfg.simulation.fixed_point_tol:
-        stats.fixed_point_max_residual_kept = max(stats.fixed_point_max_residual_kept, r["residual_kept"])
+
+def _feed(pipe, data: bytes) -> None:
+    try:
+        pipe.write(data)
+        pipe.flush()
+    except (BrokenPipeError, ValueError, OSError):
+        pass                                # the process ended early: its exit status says why
+
+
+def _account(stats: RunStats, rec: np.ndarray, cfg: Config) -> None:
+    stats.control_updates += rec.size
+    stats.inverse_evaluations += int(rec["evaluations"].sum())
+    stats.update_cost += rec["micros"].tolist()
+    stats.fixed_point_iterations += int(rec["iterations"].sum())
+    stats.fixed_point_cycles += int(rec["cycle"].sum())
+    stats.fixed_point_cap_hits += int(rec["cap"].sum())
+    kept = rec["residual_kept"][rec["residual_kept"] > cfg.simulation.fixed_point_tol]
+    if kept.size:
+        stats.fixed_point_max_residual_kept = max(stats.fixed_point_max_residual_kept, float(kept.max()))
 
 
 ENGINES = {"numpy": ReferenceEngine, "native": NativeEngine}

@@ -75,7 +75,7 @@ def test_run_writes_a_native_run(tmp_path):
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["engine"] == "native" and m["control_updates"] == 500 and m["max_rel_err_settled"] < 0.05
-    assert m["update_cost_ticks_mean"] > 0 and m["link"]["requests"] == 502
+    assert m["update_cost_ticks_mean"] > 0 and "link" not in m      # a batch process: no link
     # the core that computed it: its real type and reduced quadrature
     assert m["real"] == "float" and (m["core_n_Fc"], m["core_n_EI"]) == (12, 33)
     assert "float core, 12 x 33 nodes" in r.stdout and " %" in r.stdout

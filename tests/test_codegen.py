@@ -265,7 +265,7 @@ def test_native_crash_keeps_the_partial_log(tmp_path, monkeypatch):
     from hemsmc.host.log import read_log
     from hemsmc.host.run import run_to_dir
     cfg = load(CASE1, "link.timeout=0.2", "link.retries=0")
-    real = build(cfg, "host", tmp_path / "cache").binary
+    real = build(cfg, "sim", tmp_path / "cache").binary
     wrapper = tmp_path / "dies.sh"
     # the target dies after about 60 frames of input
     wrapper.write_text(f"#!/bin/sh\ndd bs=1 count=3000 2>/dev/null | {real}\nexit 3\n")

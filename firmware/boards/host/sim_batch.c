@@ -1,0 +1,94 @@
+/* sim_batch.c: the native closed loop as a batch process (host only): the whole reference in on
+ * stdin, one fixed-size record per control period out on stdout, no framing and no lockstep. The
+ * same hemsmc_sim_period as the SIM messages of main.c, so the same trajectory.
+ *
+ * stdin : scheme u8 (0 paper, 1 sampled), eps0 f64, periods u32, then per period eps_ref f64,
+ *         eps_ref_dot f64 (the reference at the update time), all little-endian.
+ * stdout: per period HEMSMC_BATCH_RECORD bytes (layout below; host/engines.py BATCH_DTYPE reads it).
+ * Exit status: 0 all periods done; 2 bad or short input; 3 a period was rejected (its record has
+ * status 1 and is the last one written). */
+#define _POSIX_C_SOURCE 200809L
+#include <stdio.h>
+#include <string.h>
+#include <time.h>
+
+#include "hemsmc_plant.h"
+
+/* status u8, evaluations u8, cycle u8, cap u8, code u16, iterations u16, micros u32,
+ * field u s eps_mat_est residual_kept f64, eps[P] f64, eps_mat[P] f64 */
+#define HEMSMC_BATCH_HEAD 16
+#define HEMSMC_BATCH_RECORD (HEMSMC_BATCH_HEAD + 8 * 5 + 16 * HEMSMC_CONTROL_PERIOD)
+
+static hemsmc_sim sim;
+static hemsmc_period res;
+static unsigned char record[HEMSMC_BATCH_RECORD];
+
+static unsigned long micros(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (unsigned long)ts.tv_sec * 1000000ul + (unsigned long)ts.tv_nsec / 1000ul;
+}
+
+static void put_u16(unsigned char *p, unsigned v)
+{
+    p[0] = (unsigned char)(v & 0xffu);
+    p[1] = (unsigned char)((v >> 8) & 0xffu);
+}
+
+static void put_f64(unsigned char *p, double v)
+{
+    memcpy(p, &v, 8);                 /* little-endian hosts */
+}
+
+static int read_exact(void *buf, size_t n)
+{
+    return fread(buf, 1, n, stdin) == n;
+}
+
+int main(void)
+{
+    unsigned char head[13];
+    unsigned long k, periods;
+    double eps0, ref[2];
+    if (!read_exact(head, sizeof head) || head[0] > 1)
+        return 2;
+    memcpy(&eps0, head + 1, 8);
+    periods = (unsigned long)head[9] | (unsigned long)head[10] << 8 | (unsigned long)head[11] << 16 |
+              (unsigned long)head[12] << 24;
+    hemsmc_sim_init(&sim, head[0], eps0);
+    for (k = 0; k < periods; ++k) {
+        unsigned char *p = record + HEMSMC_BATCH_HEAD;
+        unsigned long t0, dt;
+        int i, status;
+        if (!read_exact(ref, sizeof ref))
+            return 2;
+        t0 = micros();
+        status = hemsmc_sim_period(&sim, ref[0], ref[1], &res) == HEMSMC_OK ? 0 : 1;
+        dt = micros() - t0;
+        record[0] = (unsigned char)status;
+        record[1] = res.out.evaluations;
+        record[2] = res.cycle;
+        record[3] = res.cap;
+        put_u16(record + 4, res.out.code);
+        put_u16(record + 6, res.iterations);
+        put_u16(record + 8, (unsigned)(dt & 0xffffu));
+        put_u16(record + 10, (unsigned)((dt >> 16) & 0xffffu));
+        memset(record + 12, 0, 4);
+        put_f64(p, (double)res.out.field);
+        put_f64(p + 8, (double)res.out.u);
+        put_f64(p + 16, (double)res.out.s);
+        put_f64(p + 24, (double)res.out.eps_mat_est);
+        put_f64(p + 32, res.residual_kept);
+        for (i = 0; i < HEMSMC_CONTROL_PERIOD; ++i) {
+            put_f64(p + 40 + 8 * i, res.eps[i]);
+            put_f64(p + 40 + 8 * (HEMSMC_CONTROL_PERIOD + i), res.eps_mat[i]);
+        }
+        fwrite(record, 1, sizeof record, stdout);
+        if (status) {
+            fflush(stdout);
+            return 3;
+        }
+    }
+    return fflush(stdout) == 0 ? 0 : 2;
+}

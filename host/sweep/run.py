@@ -1,0 +1,197 @@
+"""Run a sweep on dask.distributed: samples out to workers, rows into DIR/results.csv as they finish.
+
+* No scheduler address: a LocalCluster of N worker processes (one thread each; default: the
+  cores). With one: that cluster (``dask scheduler`` + ``dask worker`` processes, anywhere the
+  workers can import hemsmc). Workers build the native engine themselves (the config travels,
+  not the binary), each in its own build cache (HEMSMC_CACHE of the worker).
+* A worker that dies mid-sample: the scheduler gives the sample to another worker (Dask's
+  allowed-failures); a sample that keeps killing workers is recorded as failed.
+* DIR/sweep.json holds the spec and the base config. A rerun on the same DIR skips the samples
+  already in results.csv (resume; --samples may extend the sweep), and refuses a DIR of another
+  spec or base config unless forced (the old results are then kept as results.previous.csv).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from hemsmc.codegen import config as C
+from hemsmc.codegen.config import ConfigError
+
+from . import spec as S
+from .sample import columns, run_sample
+
+
+class SweepRefused(ConfigError):
+    """DIR holds a sweep of another spec or base config."""
+
+
+def prepare(base_path, overrides, spec_path, out: Path, samples: int | None, force: bool):
+    """Validate everything and lay out DIR; returns (base_raw, spec, done rows). Nothing is written
+    before every input has been checked."""
+    base = C.load(base_path, overrides)
+    base_raw = C.to_dict(base)
+    spec = S.load(spec_path, base_raw).with_samples(samples)
+    state = dict(spec=spec.to_dict(), spec_fingerprint=spec.fingerprint(), base_config=base_raw,
+                 base_config_hash=base.hash(), columns=columns(spec))
+    out = Path(out)
+    meta, results = out / "sweep.json", out / "results.csv"
+    done = {}
+    if meta.exists():
+        old = json.loads(meta.read_text())
+        same = (old.get("spec_fingerprint") == state["spec_fingerprint"]
+                and old.get("base_config_hash") == state["base_config_hash"])
+        if not same and not force:
+            what = "spec" if old.get("spec_fingerprint") != state["spec_fingerprint"] else "base config"
+            raise SweepRefused(f"--out {out}: holds a sweep of another {what} "
+                               f"({'spec ' + old.get('spec_fingerprint', '?')[:12] if what == 'spec' else 'config ' + old.get('base_config_hash', '?')[:12]}); "
+                               f"use another --out, or --force to start over (results.csv kept as "
+                               f"results.previous.csv)")
+        if not same and results.exists():
+            os.replace(results, out / "results.previous.csv")
+        elif results.exists():
+            done = read_results(results, state["columns"])
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = meta.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(dict(state, samples=spec.samples), indent=2) + "\n")
+    os.replace(tmp, meta)
+    if results.exists():              # drop a row cut short by a hard stop; keep every whole one
+        _rewrite(results, state["columns"], done.values())
+    return base_raw, spec, done
+
+
+def read_results(path: Path, cols: list[str] | None = None) -> dict[int, dict]:
+    """Whole rows of results.csv by sample (a later row of a sample replaces an earlier one)."""
+    rows = {}
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if cols is not None and reader.fieldnames != cols:
+            raise SweepRefused(f"{path}: its columns are not this sweep's; use --force to start over")
+        for r in reader:
+            if None in r or any(v is None for v in r.values()) or not r["sample"].isdigit():
+                continue
+            rows[int(r["sample"])] = r
+    return rows
+
+
+def _rewrite(path: Path, cols: list[str], rows) -> None:
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, cols)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _cell(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+class ResultsWriter:
+    """Appends one row per finished sample, flushed at once."""
+
+    def __init__(self, path: Path, cols: list[str]):
+        new = not path.exists()
+        self.file = open(path, "a", newline="", buffering=1)
+        self.writer = csv.DictWriter(self.file, cols, lineterminator="\n")
+        self.cols = cols
+        if new:
+            self.writer.writeheader()
+
+    def write(self, row: dict) -> None:
+        self.writer.writerow({c: _cell(row.get(c, "")) for c in self.cols})
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _client(scheduler: str | None, workers: int | None):
+    from dask.distributed import Client, LocalCluster
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+            return client, None, client.dashboard_link
+        except (OSError, TimeoutError) as exc:
+            raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    try:
+        import bokeh  # noqa: F401  (the dashboard needs it)
+        dashboard = ":0"
+    except ImportError:
+        dashboard = None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                           dashboard_address=dashboard, silence_logs=40)
+    client = Client(cluster)
+    return client, cluster, client.dashboard_link if dashboard else "not served (pip install bokeh)"
+
+
+def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None, workers: int | None = None,
+              samples: int | None = None, force: bool = False, report: bool = True, stream=None) -> dict:
+    """Run the missing samples of a sweep into `out`; returns counts. KeyboardInterrupt stops it with
+    every finished row on disk."""
+    stream = stream or sys.stderr
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers {workers}: must be >= 1")
+    out = Path(out)
+    base_raw, spec, done = prepare(base_path, overrides, spec_path, out, samples, force)
+    pending = [i for i in range(spec.samples) if i not in done]
+    print(f"sweep: {spec.samples} samples ({len(done)} done, {len(pending)} to run), engine {spec.engine}, "
+          f"scheme {spec.scheme}, law {spec.law} -> {out / 'results.csv'}", file=stream)
+    counts = dict(ok=sum(r["status"] == "ok" for r in done.values()),
+                  failed=sum(r["status"] != "ok" for r in done.values()), ran=0)
+    if pending:
+        _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream)
+    if report:
+        from .report import write_report
+        write_report(out)
+        print(f"sweep: wrote {out / 'summary.md'} and figures", file=stream)
+    return counts
+
+
+def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream) -> None:
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+    writer = ResultsWriter(out / "results.csv", columns(spec))
+    client, cluster = None, None
+    try:
+        client, cluster, dashboard = _client(scheduler, workers)
+        n_workers = len(client.scheduler_info()["workers"])
+        print(f"sweep: {n_workers} worker(s) at {client.scheduler.address}; dashboard {dashboard}", file=stream)
+        run = uuid.uuid4().hex[:8]
+        futures = {client.submit(run_sample, base_raw, spec, i, key=f"hemsmc-sample-{i}-{run}",
+                                 retries=0): i for i in pending}
+        bar = tqdm(total=len(pending), unit="sample", desc="sweep", file=stream, disable=None,
+                   dynamic_ncols=True)
+        start = time.perf_counter()
+        for fut in as_completed(futures):
+            index = futures[fut]
+            try:
+                row = fut.result()
+            except Exception as exc:        # e.g. KilledWorker: the sample killed every worker it met
+                row = dict(sample=index, **S.sample_values(spec, index), status="failed",
+                           error=f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+            writer.write(row)
+            counts["ok" if row["status"] == "ok" else "failed"] += 1
+            counts["ran"] += 1
+            running = min(len(futures) - counts["ran"], n_workers)
+            bar.set_postfix(ok=counts["ok"], failed=counts["failed"], running=running, refresh=False)
+            bar.update(1)
+        bar.close()
+        rate = counts["ran"] / max(time.perf_counter() - start, 1e-9)
+        print(f"sweep: {counts['ran']} samples run ({rate * 60:.1f}/min), {counts['ok']} ok, "
+              f"{counts['failed']} failed in all", file=stream)
+    finally:
+        writer.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
