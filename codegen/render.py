@@ -7,6 +7,7 @@ digits), floats as %.9g with an f suffix.
 """
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +67,7 @@ def _array(values, fmt, per_line: int = 6) -> str:
     return ",\n".join("    " + ", ".join(flat[i:i + per_line]) for i in range(0, len(flat), per_line))
 
 
+@functools.lru_cache(maxsize=None)
 def environment(real: str) -> jinja2.Environment:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), undefined=jinja2.StrictUndefined,
                              trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,

@@ -88,13 +88,14 @@ def _key_meta(key: str):
     """The field metadata of a config key 'section.key'; one-line error if it is not a numeric scalar."""
     section, _, name = key.partition(".")
     cls = C._SECTION_TYPES.get(section)
-    meta = next((f.metadata for f in fields(cls) if f.name == name), None) if cls else None
-    if meta is None:
+    f = next((f for f in fields(cls) if f.name == name), None) if cls else None
+    if f is None:
         raise ConfigError(f"{key}: not a config key; allowed: section.key of a numeric config value")
-    if meta["kind"] not in ("int", "float") or meta.get("length") is not None:
-        kind = "a list" if meta.get("length") is not None else meta["kind"]
+    listed = f.type in ("tuple", tuple)
+    if f.metadata["kind"] not in ("int", "float") or listed:
+        kind = "a list" if listed else f.metadata["kind"]
         raise ConfigError(f"{key}: not a numeric scalar config key (it is {kind}); only numbers can be swept")
-    return meta
+    return f.metadata
 
 
 def _number(where: str, v, integer=False, lo=None, lo_open=False):

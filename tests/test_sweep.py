@@ -1,0 +1,233 @@
+"""hemsmc sweep: spec validation, sample derivation, LocalCluster rows against serial runs, an
+external scheduler losing a worker, resume after SIGINT. Samples run on a small variant of
+configs/sampled_case1.toml (fewer plant nodes, a fixed core quadrature, 0.1 s) to stay fast."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import tomllib
+
+from hemsmc.codegen import config as C
+from hemsmc.codegen.config import ConfigError
+from hemsmc.host.sweep import spec as S
+from hemsmc.host.sweep.run import SweepRefused, read_results, run_sweep
+from hemsmc.host.sweep.sample import run_sample
+from helpers import ROOT
+from tools import require_tool
+
+BASE = ROOT / "configs" / "sampled_case1.toml"
+SMALL = ["quadrature.n_Fc=16", "quadrature.n_EI=16", "firmware.n_Fc=4", "simulation.steps=1000",
+         "simulation.settle_time=0.05", "poling.cycles=1"]
+SPEC = """
+[sweep]
+samples = {samples}
+seed = 7
+engine = "native"
+scheme = "sampled"
+law = "discrete"
+metrics = ["max_rel_err_settled", "max_abs_inv_err_settled", "e_max_bound_held"]
+
+[random."inverse.Fc_median_error"]
+distribution = "uniform"
+low = -0.05
+high = 0.05
+
+[random."inverse.sigma_I_error"]
+distribution = "uniform"
+low = -0.05
+high = 0.05
+"""
+NOT_COMPARED = {"tables_s", "build_s", "run_s", "wall_s", "worker"}
+
+
+def write_spec(tmp_path: Path, samples: int, text: str = SPEC, name: str = "spec.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text.format(samples=samples))
+    return path
+
+
+def base_raw():
+    return C.to_dict(C.load(BASE, SMALL))
+
+
+def env(tmp_path: Path) -> dict:
+    root = str(ROOT.parent)
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
+                HEMSMC_CACHE=str(tmp_path / "cache"))
+
+
+def sweep_cmd(spec: Path, out: Path, *extra: str) -> list[str]:
+    sets = [a for s in SMALL for a in ("--set", s)]
+    return [sys.executable, "-m", "hemsmc", "sweep", "--config", str(BASE), *sets, "--spec", str(spec),
+            "--out", str(out), *extra]
+
+
+def csv_rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[sweep]\nsamples = 0\nseed = 1\nengine = 'native'\nscheme = 'sampled'\nlaw = 'discrete'\n"
+     "metrics = ['rms_rel_err']\n[grid]\n'controller.e_max' = [0.5]\n", ["sweep.samples = 0", ">= 1"]),
+    (SPEC.format(samples=4).replace('"uniform"\nlow = -0.05', '"cauchy"\nlow = -0.05', 1),
+     ["random.inverse.Fc_median_error.distribution", "'uniform'"]),
+    (SPEC.format(samples=4).replace("inverse.sigma_I_error", "densities.Fc_scales"),
+     ["densities.Fc_scales", "numeric scalar"]),
+    (SPEC.format(samples=4).replace("inverse.sigma_I_error", "dac.bits"), ["random.dac.bits", "grid"]),
+    (SPEC.format(samples=4).replace("high = 0.05", "high = -0.06", 1), ["high = -0.06", "> low"]),
+    (SPEC.format(samples=4).replace('"max_rel_err_settled"', '"speed"'), ["sweep.metrics", "'speed'"]),
+    (SPEC.format(samples=3) + "[grid]\n'controller.lam' = [5.0, 10.0]\n", ["sweep.samples = 3", "grid size (2)"]),
+], ids=["samples", "distribution", "list key", "int key", "range", "metric", "grid multiple"])
+def test_bad_specs_are_named(words, text):
+    with pytest.raises(ConfigError) as err:
+        S.from_dict(tomllib.loads(text), base_raw())
+    assert all(w in str(err.value) for w in words), str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_bad_spec_on_the_command_line_is_one_line_and_writes_nothing(tmp_path):
+    spec = write_spec(tmp_path, 0)
+    r = subprocess.run(sweep_cmd(spec, tmp_path / "out"), capture_output=True, text=True, env=env(tmp_path))
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "sweep.samples = 0" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_sample_values_depend_on_seed_and_index_only():
+    raw = tomllib.loads(SPEC.format(samples=12) + "[grid]\n'controller.lam' = [5.0, 10.0]\n"
+                                      "'dac.bits' = [8, 9]\n")
+    spec = S.from_dict(raw, base_raw())
+    more = spec.with_samples(40)
+    values = [S.sample_values(spec, i) for i in range(8)]
+    assert values == [S.sample_values(more, i) for i in range(8)]      # more samples: same first ones
+    assert [(v["controller.lam"], v["dac.bits"]) for v in values[:4]] == [(5.0, 8), (5.0, 9), (10.0, 8), (10.0, 9)]
+    draws = [v["inverse.Fc_median_error"] for v in values]
+    assert len(set(draws)) == 8 and all(-0.05 <= d <= 0.05 for d in draws)
+    reseeded = S.from_dict({**raw, "sweep": {**raw["sweep"], "seed": 8}}, base_raw())
+    assert S.sample_values(reseeded, 3)["inverse.Fc_median_error"] != draws[3]
+    # one key's draws do not move when another key is added
+    fewer = S.from_dict({**raw, "random": {"inverse.Fc_median_error": raw["random"]["inverse.Fc_median_error"]}},
+                        base_raw())
+    assert S.sample_values(fewer, 5)["inverse.Fc_median_error"] == draws[5]
+
+
+def test_local_cluster_rows_equal_serial_runs_and_a_changed_spec_is_refused(tmp_path, monkeypatch):
+    require_tool("cc")
+    monkeypatch.setenv("HEMSMC_CACHE", str(tmp_path / "cache"))
+    spec_path, out = write_spec(tmp_path, 4), tmp_path / "out"
+    counts = run_sweep(BASE, SMALL, spec_path, out, workers=2, report=True)
+    assert counts == dict(ok=4, failed=0, ran=4)
+    rows = read_results(out / "results.csv")
+    assert sorted(rows) == [0, 1, 2, 3]
+    assert len({r["worker"] for r in rows.values()}) == 2           # both workers ran samples
+    spec = S.load(spec_path, base_raw())
+    for i in (0, 3):
+        serial = run_sample(base_raw(), spec, i, str(tmp_path / "cache"))
+        assert serial["status"] == "ok"
+        for c, v in rows[i].items():
+            if c not in NOT_COMPARED:
+                assert v == (repr(serial[c]) if isinstance(serial[c], float) else
+                             ("true" if serial[c] is True else "false" if serial[c] is False else str(serial[c]))), c
+    summary = (out / "summary.md").read_text()
+    assert "4 of 4 samples, 4 ok" in summary and (out / "sweep_hist_max_rel_err_settled.png").exists()
+    other = write_spec(tmp_path, 4, SPEC.replace("seed = 7", "seed = 8"), "other.toml")
+    with pytest.raises(SweepRefused, match="another spec"):
+        run_sweep(BASE, SMALL, other, out, workers=1)
+    with pytest.raises(SweepRefused, match="another base config"):
+        run_sweep(BASE, SMALL + ["controller.lam=5.0"], spec_path, out, workers=1)
+    assert sorted(read_results(out / "results.csv")) == [0, 1, 2, 3]  # refused: nothing touched
+
+
+def _wait_rows(path: Path, n: int, proc, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and len(csv_rows(path)) >= n:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"no {n} rows in {path} after {timeout} s")
+
+
+def _stop(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        p.wait()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """`dask scheduler` and two `dask worker` processes on localhost (no nanny: a killed worker stays
+    dead); always ended."""
+    require_tool("cc")
+    tmp = tmp_path_factory.mktemp("cluster")
+    e, sched_file, procs = env(tmp), tmp / "scheduler.json", []
+    dask = [sys.executable, "-m", "dask"]
+    quiet = dict(env=e, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        procs.append(subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                                       "--scheduler-file", str(sched_file)], **quiet))
+        for _ in range(2):
+            procs.append(subprocess.Popen([*dask, "worker", "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                           "--host", "127.0.0.1", "--scheduler-file", str(sched_file)], **quiet))
+        deadline, address = time.monotonic() + 30, None
+        while address is None and time.monotonic() < deadline:
+            try:
+                address = json.loads(sched_file.read_text())["address"]
+            except (FileNotFoundError, ValueError, KeyError):
+                time.sleep(0.05)
+        assert address, "the scheduler did not start"
+        yield dict(address=address, env=e, workers=procs[1:])
+    finally:
+        _stop(procs)
+
+
+def test_resume_after_sigint_runs_only_the_missing_samples(tmp_path, cluster):
+    spec, out = write_spec(tmp_path, 4), tmp_path / "out"
+    cmd = sweep_cmd(spec, out, "--scheduler", cluster["address"])
+    first = subprocess.Popen(cmd, env=cluster["env"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(out / "results.csv", 1, first)
+        first.send_signal(signal.SIGINT)
+        _, err = first.communicate(timeout=60)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 130, err
+    before = {r["sample"]: r for r in csv_rows(out / "results.csv")}
+    assert 1 <= len(before) < 4
+    second = subprocess.run(cmd, env=cluster["env"], capture_output=True, text=True, timeout=120)
+    assert second.returncode == 0, second.stderr
+    assert f"({len(before)} done, {4 - len(before)} to run)" in second.stderr
+    after = csv_rows(out / "results.csv")
+    assert sorted(int(r["sample"]) for r in after) == list(range(4))
+    for r in after:                    # the rows of the first run are kept as they were
+        if r["sample"] in before:
+            assert r == before[r["sample"]]
+
+
+def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
+    out = tmp_path / "out"
+    sweep = subprocess.Popen(sweep_cmd(write_spec(tmp_path, 4), out, "--scheduler", cluster["address"]),
+                             env=cluster["env"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    try:
+        _wait_rows(out / "results.csv", 1, sweep)
+        os.killpg(cluster["workers"][0].pid, signal.SIGKILL)      # one worker dies mid-sweep
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        _stop([sweep])
+    assert sweep.returncode == 0, err
+    rows = csv_rows(out / "results.csv")
+    assert sorted(int(r["sample"]) for r in rows) == list(range(4))   # none missing, none twice
+    assert all(r["status"] == "ok" for r in rows)
