@@ -86,7 +86,7 @@ class NativeEngine:
 
     def periods(self, cfg: Config, scheme: str):
         """Run the batch process; yields arrays of period records (batch_dtype) as they arrive."""
-        binary = self.prepare(cfg)          # a cache hit after run_to_dir's prepare
+        binary = self.prepare(cfg)          # kept from run_to_dir's prepare
         sim, n = cfg.simulation, cfg.simulation.control_period
         count = sim.steps // n
         t_update = (np.arange(count) * n + (1 if scheme == "paper" else 0)) * sim.h
@@ -124,7 +124,7 @@ class NativeEngine:
                         raise LinkError(f"target error: {P.ERRORS[3]}")
                     done += whole
                     yield rec
-        except LinkError as exc:
+        except TargetLost as exc:
             raise explain_failure(exc, proc) from exc
         finally:
             stop_process(proc)

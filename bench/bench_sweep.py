@@ -1,0 +1,85 @@
+"""What a sweep sample costs, and a sweep on a LocalCluster of 1 and of 2 workers.
+
+    python3 bench/bench_sweep.py [--samples 16] [--config configs/sampled_case1.toml]
+                                 [--spec configs/sweep_case1_densities.toml]
+
+1. Cost of one sample of the spec, in this process: core tables (codegen.tables), render +
+   compile (host/build.py), run (the native batch process). First a cold sample (empty build
+   cache, no plant kept: what a sample would cost without reuse), then warm ones (the plant's
+   template values kept in the process, the plant and firmware objects in the cache: only the
+   core is compiled).
+2. The first --samples samples of the spec on a LocalCluster of 1 worker, then of 2 (each a fresh
+   cluster, its start included; the object cache warm for both): wall time, ratio, and every row
+   of the two runs equal (the swept values and metrics).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+from hemsmc.codegen import config as C
+from hemsmc.codegen import render
+from hemsmc.host.sweep import spec as S
+from hemsmc.host.sweep.run import read_results, run_sweep
+from hemsmc.host.sweep.sample import COST_COLUMNS, run_sample
+
+TIMING = set(COST_COLUMNS) | {"wall_s", "worker"}
+
+
+def cost(base_raw, spec, index, cache):
+    r = run_sample(base_raw, spec, index, str(cache))
+    assert r["status"] == "ok", r["error"]
+    return r
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "sampled_case1.toml"))
+    ap.add_argument("--spec", default=str(ROOT / "configs" / "sweep_case1_densities.toml"))
+    ap.add_argument("--samples", type=int, default=16)
+    args = ap.parse_args()
+    base_raw = C.to_dict(C.load(args.config))
+    spec = S.load(args.spec, base_raw)
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = Path(tmp) / "cache"
+        os.environ["HEMSMC_CACHE"] = str(cache)
+        print("cost of one sample (s): tables | render + compile | run | whole")
+        render._plant_contexts.clear()
+        r = cost(base_raw, spec, 1000, cache)
+        print(f"  cold (nothing reused)    {r['tables_s']:6.3f} | {r['build_s']:6.3f} | {r['run_s']:6.3f} | "
+              f"{r['wall_s']:6.3f}")
+        warm = [cost(base_raw, spec, 1001 + i, cache) for i in range(3)]
+        mean = {c: sum(w[c] for w in warm) / len(warm) for c in (*COST_COLUMNS, "wall_s")}
+        print(f"  warm (mean of 3)         {mean['tables_s']:6.3f} | {mean['build_s']:6.3f} | "
+              f"{mean['run_s']:6.3f} | {mean['wall_s']:6.3f}")
+        spec_path = Path(tmp) / "spec.toml"
+        shutil.copy(args.spec, spec_path)
+        walls, rows = {}, {}
+        for n in (1, 2):
+            out = Path(tmp) / f"sweep{n}"
+            start = time.perf_counter()
+            run_sweep(args.config, [], spec_path, out, workers=n, samples=args.samples, report=False,
+                      stream=open(os.devnull, "w"))
+            walls[n] = time.perf_counter() - start
+            rows[n] = read_results(out / "results.csv")
+            print(f"  LocalCluster of {n} worker(s): {args.samples} samples in {walls[n]:6.2f} s "
+                  f"({walls[n] / args.samples:5.2f} s per sample, cluster start included)")
+        same = sorted(rows[1]) == sorted(rows[2]) == list(range(args.samples)) and all(
+            {k: v for k, v in rows[1][i].items() if k not in TIMING} ==
+            {k: v for k, v in rows[2][i].items() if k not in TIMING} for i in rows[1])
+        print(f"  2 workers vs 1: {walls[1] / walls[2]:.2f}x faster; every row equal: {same}")
+        load = os.getloadavg()
+        print(f"  load average during the bench: {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} cores")
+        if not same:
+            sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
