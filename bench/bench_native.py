@@ -8,12 +8,16 @@
    same with a Python dict per row (NativeEngine.execute, what log.csv is written from). The native
    wall time includes the process start and the Python side; the C side is the sum of the
    microseconds the process reports per period. Each native time is the best of --repeat runs.
+   CPU time (user + system, this process and its children) is printed beside: on a loaded machine
+   wall times say more about the load than about the code.
 2. One control update: the numpy reference controller (the config's quadrature), its numpy twin
    on the core's reduced tables, and the C core (bench/c/core_bench.c, -O2), in microseconds.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -31,23 +35,29 @@ from hemsmc.host.build import warning_flags
 from hemsmc.host.engines import NativeEngine, ReferenceEngine
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (user + system)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed_run(engine, cfg, scheme):
     engine.prepare(cfg)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     stats = engine.execute(cfg, scheme, lambda row: None)
-    return time.perf_counter() - start, stats
+    return time.perf_counter() - start, stats, cpu_seconds() - cpu
 
 
 def timed_columns(engine, cfg, scheme, repeat):
     engine.prepare(cfg)
     best = None
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), cpu_seconds()
         stats, cols = engine.columns(cfg, scheme)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, cpu_seconds() - cpu
         assert cols["t"].size == cfg.simulation.steps
         if best is None or wall < best[0]:
-            best = (wall, stats)
+            best = (wall, stats, cpu)
     return best
 
 
@@ -79,15 +89,18 @@ def main() -> None:
     print("paper's run, 5000 steps (build excluded)")
     for scheme, law in (("paper", "paper"), ("sampled", "discrete")):
         cfg = config.load(args.config, [f"controller.law={law}"])
-        t_np, _ = timed_run(ReferenceEngine(), cfg, scheme)
+        t_np, _, cpu_np = timed_run(ReferenceEngine(), cfg, scheme)
         for real in ("double", "float"):
             c = config.load(args.config, [f"controller.law={law}", f"firmware.real={real}"])
-            t_c, stats = timed_columns(NativeEngine(), c, scheme, args.repeat)
-            t_rows, _ = timed_run(NativeEngine(), c, scheme)
+            t_c, stats, cpu_c = timed_columns(NativeEngine(), c, scheme, args.repeat)
+            t_rows, _, _ = timed_run(NativeEngine(), c, scheme)
             c_side = sum(stats.update_cost) * 1e-6
             print(f"  scheme {scheme:7s} law {law:8s} numpy {t_np:6.3f} s | native {real:6s} {t_c:6.4f} s "
                   f"(C side {c_side:6.4f} s; dict per row {t_rows:6.4f} s) | ratio {t_np / t_c:6.1f}x wall, "
-                  f"{t_np / c_side:6.1f}x C side, {t_np / t_rows:5.1f}x with dict rows")
+                  f"{t_np / c_side:6.1f}x C side, {t_np / t_rows:5.1f}x with dict rows | CPU time numpy "
+                  f"{cpu_np:6.3f} s, native {cpu_c:6.4f} s: {cpu_np / cpu_c:6.1f}x")
+    load = os.getloadavg()
+    print(f"  load average: {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} cores")
     print("one control update (sampled loop, 8 bisection trials)")
     cfg = config.load(args.config)
     ref = per_update_numpy(ReferenceController(cfg), cfg)

@@ -480,7 +480,7 @@ def describe(path: Path) -> str:
     return ""
 
 
-def resolve(path_or_name: str | Path) -> Path:
+def resolve(path_or_name: str | Path, option: str = "--config") -> Path:
     """A config given as a path, or as the name of a shipped config (with or without .toml);
     an existing path wins over a shipped name."""
     path = Path(path_or_name)
@@ -490,15 +490,18 @@ def resolve(path_or_name: str | Path) -> Path:
     name = path.name[:-5] if path.name.endswith(".toml") else path.name
     if path.parent == Path(".") and name in shipped:
         return shipped[name]
-    raise ConfigError(f"--config {path_or_name}: no such file, nor a shipped config; shipped: "
+    raise ConfigError(f"{option} {path_or_name}: no such file, nor a shipped config; shipped: "
                       f"{', '.join(shipped)} (hemsmc configs lists them)")
+
+
+def read_toml(path: str | Path, option: str = "--config") -> dict:
+    """A TOML file as data; ConfigError naming the option for a file that cannot be read or bad TOML."""
+    return _parse_toml(read_text_file(Path(path), option, ConfigError), str(path))
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
     """Read, override and validate a TOML config (a path or a shipped config's name)."""
-    path = resolve(path)
-    text = read_text_file(path, "--config", ConfigError)
-    return from_dict(apply_overrides(_parse_toml(text, str(path)), overrides or []))
+    return from_dict(apply_overrides(read_toml(resolve(path)), overrides or []))
 
 
 def read_text_file(path: Path, what: str, error=ConfigError) -> str:

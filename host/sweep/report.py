@@ -128,8 +128,11 @@ def _scatter(out: Path, x, y, key: str, metric: str, grid: bool) -> Path:
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    return _save(fig, out / f"sweep_{metric}_vs_{key.replace('.', '_')}.png")
+
+
+def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    path = out / f"sweep_{metric}_vs_{key.replace('.', '_')}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -142,11 +145,7 @@ def _hist(out: Path, y, metric: str) -> Path:
     ax.set_xlabel(metric)
     ax.set_ylabel("samples")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = out / f"sweep_hist_{metric}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"sweep_hist_{metric}.png")
 
 
 def _heatmap(out: Path, grid: dict, col: dict, metric: str) -> Path:
@@ -172,8 +171,4 @@ def _heatmap(out: Path, grid: dict, col: dict, metric: str) -> Path:
     ax.set_ylabel(ky)
     fig.colorbar(im, ax=ax, label=metric)
     ax.set_title(f"{metric} (x: e_max bound not held)" if BOUND in col else metric, fontsize=9)
-    fig.tight_layout()
-    path = out / f"sweep_heatmap_{metric}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"sweep_heatmap_{metric}.png")

@@ -28,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 import zlib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -192,14 +191,8 @@ def _base_value(base_raw: dict | None, key: str):
 
 
 def load(path: str | Path, base_raw: dict | None = None) -> Spec:
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"--spec {path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    return from_dict(raw, base_raw)
+    """A spec file (a path, or the name of a shipped one, e.g. sweep_case1_densities)."""
+    return from_dict(C.read_toml(C.resolve(path, "--spec"), "--spec"), base_raw)
 
 
 def sample_values(spec: Spec, index: int) -> dict:
