@@ -1,6 +1,6 @@
 """hemsmc sweep: spec validation, sample derivation, LocalCluster rows against serial runs, an
 external scheduler losing a worker, resume after SIGINT. Samples run on a small variant of
-configs/sampled_case1.toml (fewer plant nodes, a fixed core quadrature, 0.1 s) to stay fast."""
+configs/sampled_case1.toml (8 x 8 plant nodes, a fixed core quadrature, 0.05 s) to stay fast."""
 import csv
 import json
 import os
@@ -22,8 +22,8 @@ from helpers import ROOT
 from tools import require_tool
 
 BASE = ROOT / "configs" / "sampled_case1.toml"
-SMALL = ["quadrature.n_Fc=16", "quadrature.n_EI=16", "firmware.n_Fc=4", "simulation.steps=1000",
-         "simulation.settle_time=0.05", "poling.cycles=1"]
+SMALL = ["quadrature.n_Fc=8", "quadrature.n_EI=8", "firmware.n_Fc=4", "simulation.steps=500",
+         "simulation.settle_time=0.02", "poling.cycles=1", "poling.frequency=20.0"]
 SPEC = """
 [sweep]
 samples = {samples}
