@@ -11,6 +11,9 @@
 2. The first --samples samples of the spec on a LocalCluster of 1 worker, then of 2 (each a fresh
    cluster, its start included; the object cache warm for both): wall time, ratio, and every row
    of the two runs equal (the swept values and metrics).
+3. A control: the same pure-Python CPU loop in 1 and in 2 processes, right before the sweeps: the
+   parallelism this machine gives at the time (2.0x on two idle cores; less when other work
+   shares them, and no sweep can beat it).
 """
 from __future__ import annotations
 
@@ -31,6 +34,24 @@ from hemsmc.host.sweep.run import read_results, run_sweep
 from hemsmc.host.sweep.sample import COST_COLUMNS, run_sample
 
 TIMING = set(COST_COLUMNS) | {"wall_s", "worker"}
+
+
+def _spin(_) -> None:
+    s = 0
+    for i in range(3_000_000):
+        s += i * i
+
+
+def control_ratio(tasks: int = 4) -> float:
+    """Wall time of `tasks` CPU-bound loops in 1 process over the same in 2 processes."""
+    import multiprocessing
+    walls = []
+    for n in (1, 2):
+        start = time.perf_counter()
+        with multiprocessing.get_context("spawn").Pool(n) as pool:
+            pool.map(_spin, range(tasks))
+        walls.append(time.perf_counter() - start)
+    return walls[0] / walls[1]
 
 
 def cost(base_raw, spec, index, cache):
@@ -59,6 +80,7 @@ def main() -> None:
         mean = {c: sum(w[c] for w in warm) / len(warm) for c in (*COST_COLUMNS, "wall_s")}
         print(f"  warm (mean of 3)         {mean['tables_s']:6.3f} | {mean['build_s']:6.3f} | "
               f"{mean['run_s']:6.3f} | {mean['wall_s']:6.3f}")
+        print(f"  control: a CPU-bound loop in 2 processes vs 1: {control_ratio():.2f}x")
         spec_path = Path(tmp) / "spec.toml"
         shutil.copy(args.spec, spec_path)
         walls, rows = {}, {}
