@@ -32,37 +32,41 @@ class SweepRefused(ConfigError):
 
 
 def prepare(base_path, overrides, spec_path, out: Path, samples: int | None, force: bool):
-    """Validate everything and lay out DIR; returns (base_raw, spec, done rows). Nothing is written
-    before every input has been checked."""
+    """Validate every input against DIR; returns (base_raw, spec, done rows, lay_out). Nothing is
+    written here: lay_out() writes sweep.json (and moves or cleans results.csv) once the sweep is
+    about to run."""
     base = C.load(base_path, overrides)
     base_raw = C.to_dict(base)
     spec = S.load(spec_path, base_raw).with_samples(samples)
     state = dict(spec=spec.to_dict(), spec_fingerprint=spec.fingerprint(), base_config=base_raw,
-                 base_config_hash=base.hash(), columns=columns(spec))
+                 base_config_hash=base.hash(), columns=columns(spec), samples=spec.samples)
     out = Path(out)
     meta, results = out / "sweep.json", out / "results.csv"
-    done = {}
+    done, same = {}, True
     if meta.exists():
         old = json.loads(meta.read_text())
-        same = (old.get("spec_fingerprint") == state["spec_fingerprint"]
-                and old.get("base_config_hash") == state["base_config_hash"])
+        if old.get("spec_fingerprint") != state["spec_fingerprint"]:
+            same, what = False, f"spec (spec {old.get('spec_fingerprint', '?')[:12]})"
+        elif old.get("base_config_hash") != state["base_config_hash"]:
+            same, what = False, f"base config (config {old.get('base_config_hash', '?')[:12]})"
         if not same and not force:
-            what = "spec" if old.get("spec_fingerprint") != state["spec_fingerprint"] else "base config"
-            raise SweepRefused(f"--out {out}: holds a sweep of another {what} "
-                               f"({'spec ' + old.get('spec_fingerprint', '?')[:12] if what == 'spec' else 'config ' + old.get('base_config_hash', '?')[:12]}); "
-                               f"use another --out, or --force to start over (results.csv kept as "
-                               f"results.previous.csv)")
-        if not same and results.exists():
-            os.replace(results, out / "results.previous.csv")
-        elif results.exists():
+            raise SweepRefused(f"--out {out}: holds a sweep of another {what}; use another --out, or --force "
+                               f"to start over (results.csv kept as results.previous.csv)")
+        if same and results.exists():
             done = read_results(results, state["columns"])
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = meta.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(dict(state, samples=spec.samples), indent=2) + "\n")
-    os.replace(tmp, meta)
-    if results.exists():              # drop a row cut short by a hard stop; keep every whole one
-        _rewrite(results, state["columns"], done.values())
-    return base_raw, spec, done
+
+    def lay_out() -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        if results.exists():
+            if same:                  # drop a row cut short by a hard stop; keep every whole one
+                _rewrite(results, state["columns"], done.values())
+            else:
+                os.replace(results, out / "results.previous.csv")
+        tmp = meta.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(state, indent=2) + "\n")
+        os.replace(tmp, meta)
+
+    return base_raw, spec, done, lay_out
 
 
 def read_results(path: Path, cols: list[str] | None = None) -> dict[int, dict]:
@@ -142,14 +146,16 @@ def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
     out = Path(out)
-    base_raw, spec, done = prepare(base_path, overrides, spec_path, out, samples, force)
+    base_raw, spec, done, lay_out = prepare(base_path, overrides, spec_path, out, samples, force)
     pending = [i for i in range(spec.samples) if i not in done]
     print(f"sweep: {spec.samples} samples ({len(done)} done, {len(pending)} to run), engine {spec.engine}, "
           f"scheme {spec.scheme}, law {spec.law} -> {out / 'results.csv'}", file=stream)
     counts = dict(ok=sum(r["status"] == "ok" for r in done.values()),
                   failed=sum(r["status"] != "ok" for r in done.values()), ran=0)
     if pending:
-        _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream)
+        _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out)
+    else:
+        lay_out()
     if report:
         from .report import write_report
         write_report(out)
@@ -157,13 +163,14 @@ def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None
     return counts
 
 
-def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream) -> None:
+def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out) -> None:
     from dask.distributed import as_completed
     from tqdm import tqdm
-    writer = ResultsWriter(out / "results.csv", columns(spec))
-    client, cluster = None, None
+    client, cluster, writer = None, None, None
     try:
         client, cluster, dashboard = _client(scheduler, workers)
+        lay_out()
+        writer = ResultsWriter(out / "results.csv", columns(spec))
         n_workers = len(client.scheduler_info()["workers"])
         print(f"sweep: {n_workers} worker(s) at {client.scheduler.address}; dashboard {dashboard}", file=stream)
         run = uuid.uuid4().hex[:8]
@@ -190,7 +197,8 @@ def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream
         print(f"sweep: {counts['ran']} samples run ({rate * 60:.1f}/min), {counts['ok']} ok, "
               f"{counts['failed']} failed in all", file=stream)
     finally:
-        writer.close()
+        if writer is not None:
+            writer.close()
         if client is not None:
             client.close()
         if cluster is not None:
