@@ -231,3 +231,11 @@ def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
     rows = csv_rows(out / "results.csv")
     assert sorted(int(r["sample"]) for r in rows) == list(range(4))   # none missing, none twice
     assert all(r["status"] == "ok" for r in rows)
+
+
+def test_an_invalid_combination_is_a_failed_row_not_an_error():
+    spec = S.from_dict(tomllib.loads(SPEC.format(samples=4).replace("high = 0.05", "high = 20.0", 1)), base_raw())
+    bad = [run_sample(base_raw(), spec, i) for i in range(4)
+           if S.sample_values(spec, i)["inverse.Fc_median_error"] > 9.0]
+    assert bad and all(r["status"] == "failed" and "inverse.Fc_median_error" in r["error"] and "<= 9" in r["error"]
+                       for r in bad)
