@@ -123,7 +123,7 @@ def _scatter(out: Path, x, y, key: str, metric: str, grid: bool) -> Path:
             bins = np.array_split(order, max(1, min(10, good.sum() // 5)))
             xs = [x[good][b].mean() for b in bins]
             ys = [y[good][b].mean() for b in bins]
-        ax.plot(xs, ys, "-", lw=2, color="C3", label="trend (bin means)")
+        ax.plot(xs, ys, "s-", ms=4, lw=2, color="C3", label="trend (bin means)")
     ax.set_xlabel(key)
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
