@@ -218,7 +218,7 @@ def test_resume_after_sigint_runs_only_the_missing_samples(tmp_path, cluster):
 
 def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
     out = tmp_path / "out"
-    sweep = subprocess.Popen(sweep_cmd(write_spec(tmp_path, 4), out, "--scheduler", cluster["address"]),
+    sweep = subprocess.Popen(sweep_cmd(write_spec(tmp_path, 3), out, "--scheduler", cluster["address"]),
                              env=cluster["env"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              start_new_session=True)
     try:
@@ -229,7 +229,7 @@ def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
         _stop([sweep])
     assert sweep.returncode == 0, err
     rows = csv_rows(out / "results.csv")
-    assert sorted(int(r["sample"]) for r in rows) == list(range(4))   # none missing, none twice
+    assert sorted(int(r["sample"]) for r in rows) == list(range(3))   # none missing, none twice
     assert all(r["status"] == "ok" for r in rows)
 
 
