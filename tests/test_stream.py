@@ -113,7 +113,8 @@ def test_qemu_paper_run_in_real_time(reference, m4_lockstep, m4_plant, build_cac
     # the timer keeps the period: 25,000 SysTick ticks (1 ms at 25 MHz of virtual time), no jitter
     # beyond the interrupt entry
     assert m["period_ticks"] == 25_000 and 24_000 < m["tick_interval_min"] <= m["tick_interval_max"] < 26_000
-    assert 30_000 < m["update_instructions_max"] < m["period_instructions"] == 125_000
+    # the update within the 10 kHz budget of a 168 MHz M4 (16,800), far inside the 1 ms period
+    assert 5_000 < m["update_instructions_max"] <= 16_800 < m["period_instructions"] == 125_000
     log = read_log(tmp_path / "log.csv")
     np.testing.assert_allclose(log["t"], np.arange(500) * 1e-3, atol=1e-12)
     if reference == "stream":
@@ -160,7 +161,10 @@ def test_native_virtual_plant_is_the_lockstep_plant(build_cache, tmp_path):
     assert np.max(np.abs(rt["eps"][k] - lock["eps"][k * N - 1])) < 1e-9
 
 
-@pytest.mark.parametrize("mode, period_us", [("qemu", 500), ("native-pty", 50)])
+# A period shorter than every update: on QEMU in virtual time, 20 us = 2,500 instructions against
+# updates of 5,000 .. 11,500. (The host build's update, about 5 us, is below the shortest period the
+# firmware accepts, 10 us, so it cannot be made to overrun on purpose.)
+@pytest.mark.parametrize("mode, period_us", [("qemu", 20)])
 def test_overruns_are_counted_and_the_period_kept(mode, period_us, build_cache, tmp_path):
     """A period shorter than the update: every update overruns, the tick that came meanwhile is skipped,
     nothing catches up late, and the run still takes its periods on the timer's grid."""
@@ -178,10 +182,9 @@ def test_overruns_are_counted_and_the_period_kept(mode, period_us, build_cache, 
     after = np.flatnonzero(skipped[1:] & (np.diff(tel["row"]) == 1)) + 1    # the row before it arrived
     assert after.size and np.all(tel["code"][after] == tel["code"][after - 1])   # ... and holds the code
     if mode == "qemu":
-        # virtual time, 62,500 instructions a period: the update (74k) overruns, the tick pending
-        # meanwhile is skipped (the model stepped at the held code, 9k), the next one is on the grid:
-        # updates and skips alternate, and no tick is late on its own
-        assert m["late_ticks"] == 0 and abs(m["updates"] - 100) <= 1 and m["overruns"] >= m["updates"] - 1
+        # virtual time: every update overruns, the ticks pending meanwhile are skipped (the model
+        # stepped at the held code), the next update is on the grid, and no tick is late on its own
+        assert m["late_ticks"] == 0 and m["overruns"] >= m["updates"] - 1
 
 
 def test_starved_reference_underruns_to_the_safe_code(build_cache, tmp_path):
