@@ -15,12 +15,13 @@ Model: cycles = instructions + 5 x (ART D-cache misses of the update's table rea
 instruction is the Cortex-M4's best case (loads that do not pipeline, FP multiply-accumulates and
 taken branches take more), so both numbers are lower bounds of the compute; the difference between
 them is the cost of the placement. The misses are counted by running the address trace of the
-table reads (the loop of period_step in codegen/templates/hemsmc_core.c.j2: per E_I node the six
-map reals, then its weight; the node's map is EI_STRIDE maps after the previous one) through an
-8-line LRU cache of 16-byte lines, with the table addresses from the linked ELF, for every code of
-the search range; an update costs its bisection trials times that. Instruction fetches are not
-charged: the update's code (period_step + hemsmc_update, sizes printed) fits the ART's 1 KiB
-instruction cache, and its prefetch covers straight-line code.
+table reads (grid_pass in codegen/templates/hemsmc_core.c.j2: per E_I node the six map reals, then
+its weight; the node's map row is HEMSMC_ROW_STEP rows after the previous one) through an 8-line LRU
+cache of 16-byte lines, with the table addresses from the linked ELF, for every grid point of the
+search range; an update costs its period passes times that (mean: the passes measured; max: the
+core's bound on passes). Instruction fetches are not charged: the ART's 1 KiB instruction cache and
+its prefetch are taken to cover the update's code (its size is printed; where it exceeds 1 KiB the
+estimate is low by the fetch misses of the loop's first pass).
 """
 from __future__ import annotations
 
@@ -63,15 +64,10 @@ def symbols(elf: Path) -> dict:
     return syms
 
 
-def ei_offset0(tables_h: Path) -> int:
-    m = re.search(r"hemsmc_ei_offset\[HEMSMC_N_EI\] = \{\s*(-?\d+)", tables_h.read_text())
-    if m is None:
-        raise RuntimeError("hemsmc_ei_offset not found: the core's tables changed, update this model")
-    return int(m[1])
-
-
-def misses_of_step(code: int, d: dict, maps: int, weight: int, dac_field: int, off0: int, real: int) -> int:
-    """ART D-cache misses of one period_step at `code`, from a cold cache."""
+def misses_of_pass(k: int, d: dict, maps: int, weight: int, real: int) -> int:
+    """ART D-cache misses of one period pass of the core (grid_pass in hemsmc_core.c) at grid point
+    k, from a cold cache: per Fc node i the map rows of its E_I nodes, HEMSMC_ROW_STEP rows apart
+    from row (i, k), and the node weights."""
     cache: OrderedDict = OrderedDict()
     misses = 0
 
@@ -86,38 +82,38 @@ def misses_of_step(code: int, d: dict, maps: int, weight: int, dac_field: int, o
                 if len(cache) > DCACHE_LINES:
                     cache.popitem(last=False)
 
-    read(dac_field + code * real, real)
-    n_fc, n_ei, stride = d["HEMSMC_N_FC"], d["HEMSMC_N_EI"], d["HEMSMC_EI_STRIDE"]
+    n_fc, n_ei, row_step = d["HEMSMC_N_FC"], d["HEMSMC_N_EI"], d["HEMSMC_ROW_STEP"]
     for i in range(n_fc):
-        m = maps + (i * d["HEMSMC_N_GRID"] + code + off0 - d["HEMSMC_GRID_MIN"]) * 6 * real
+        m = maps + (i * d["HEMSMC_N_GRID"] + k) * 6 * real
         for j in range(n_ei):
-            read(m + j * stride * 6 * real, 6 * real)
+            read(m + j * row_step * 6 * real, 6 * real)
             read(weight + (i * n_ei + j) * real, real)
     return misses
 
 
 def estimate(image, metrics: dict) -> dict:
+    """Cycles = instructions (QEMU, one cycle each: a lower bound) + 5 wait states per ART D-cache
+    miss of the table reads. The mean takes the measured passes per update; the max takes the
+    core's proved bound on passes (HEMSMC_MAX_TRIALS), an upper bound far above the passes seen."""
     gen = image.directory / "gen"
     d = defines(gen / "hemsmc_config.h")
     syms = symbols(image.binary)
-    needed = ("hemsmc_maps", "hemsmc_weight", "hemsmc_dac_field", "period_step", "hemsmc_update")
+    needed = ("hemsmc_maps", "hemsmc_weight", "hemsmc_update")
     missing = [s for s in needed if s not in syms]
     if missing:
         raise RuntimeError(f"symbols {missing} not in the image: the core changed, update this model")
     real = d["HEMSMC_REAL_SIZE"]
-    off0 = ei_offset0(gen / "hemsmc_tables.h")
-    per_step = [misses_of_step(c, d, syms["hemsmc_maps"][0], syms["hemsmc_weight"][0],
-                               syms["hemsmc_dac_field"][0], off0, real)
-                for c in range(d["HEMSMC_CODE_LO"], d["HEMSMC_CODE_HI"] + 1)]
+    per_pass = [misses_of_pass(k, d, syms["hemsmc_maps"][0], syms["hemsmc_weight"][0], real)
+                for k in range(d["HEMSMC_N_CELLS"] + 1)]
     updates = metrics["control_updates"]
     trials_mean = metrics["inverse_evaluations"] / updates
     trials_max = d["HEMSMC_MAX_TRIALS"]
     ins_max, ins_mean = metrics["update_instructions_max"], metrics["update_instructions_mean"]
-    stall_max = WAIT_STATES * trials_max * max(per_step)
-    stall_mean = WAIT_STATES * trials_mean * sum(per_step) / len(per_step)
-    code_bytes = syms["period_step"][1] + syms["hemsmc_update"][1]
+    stall_max = WAIT_STATES * trials_max * max(per_pass)
+    stall_mean = WAIT_STATES * trials_mean * sum(per_pass) / len(per_pass)
+    code_bytes = sum(syms[s][1] for s in ("grid_pass", "invert", "hemsmc_update") if s in syms)
     return dict(ins_max=ins_max, ins_mean=ins_mean, trials_max=trials_max, trials_mean=trials_mean,
-                misses_step_max=max(per_step), misses_step_mean=sum(per_step) / len(per_step),
+                misses_step_max=max(per_pass), misses_step_mean=sum(per_pass) / len(per_pass),
                 flash_max=ins_max + stall_max, flash_mean=ins_mean + stall_mean,
                 ram_max=ins_max, ram_mean=ins_mean, code_bytes=code_bytes,
                 tables=image.report["flash_bytes"])
@@ -139,10 +135,10 @@ def bench(cfg, label: str, cache: Path) -> None:
                              "sampled", figures=False)
     e = estimate(image, metrics)
     print(f"  QEMU netduinoplus2: {metrics['control_updates']} updates, instructions per update max "
-          f"{e['ins_max']:.0f}, mean {e['ins_mean']:.0f}; bisection trials max {e['trials_max']}, mean "
+          f"{e['ins_max']:.0f}, mean {e['ins_mean']:.0f}; period passes: bound {e['trials_max']}, mean "
           f"{e['trials_mean']:.2f}; max_rel_err_settled {metrics['max_rel_err_settled']:.4g}")
-    print(f"  ART D-cache misses per period_step: max {e['misses_step_max']}, mean {e['misses_step_mean']:.1f} "
-          f"(update code {e['code_bytes']} bytes: fits the 1 KiB I-cache)")
+    print(f"  ART D-cache misses per period pass: max {e['misses_step_max']}, mean {e['misses_step_mean']:.1f} "
+          f"(update code {e['code_bytes']} bytes: {'fits' if e['code_bytes'] <= 1024 else 'exceeds'} the 1 KiB I-cache)")
     for where in ("flash", "ram"):
         name = "tables in flash, ART on, 5 WS" if where == "flash" else "tables in SRAM/CCM, 0 WS   "
         mx, mean = e[f"{where}_max"], e[f"{where}_mean"]
