@@ -190,7 +190,7 @@ def hello_differences(hello: P.Hello, cfg: Config) -> str:
     return "firmware vs config: " + ", ".join(diffs)
 
 
-def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
+def handshake(link: Link, cfg: Config) -> P.Hello:
     """HELLO: a new session (the firmware resets its core); refuse firmware of another protocol,
     config or real type."""
     session = random.getrandbits(32)
@@ -215,8 +215,6 @@ def handshake(link: Link, cfg: Config, need_plant: bool = False) -> P.Hello:
     if hello.real_size != want_real or hello.dac_bits != cfg.dac.bits:
         raise ConfigMismatch(f"firmware has {hello.real_size}-byte reals and {hello.dac_bits} DAC bits, "
                              f"the config {want_real} and {cfg.dac.bits}")
-    if need_plant and not hello.has_plant:
-        raise ConfigMismatch("this firmware has no simulated plant (a target build); use hil")
     return hello
 
 
@@ -234,19 +232,3 @@ class RemoteController:
                                                          self.real_size))
         r = P.parse_response(body, self.real_size)
         return Response(r["code"], r["field"], r["u"], r["s"], r["eps_mat_est"], r["evaluations"], r["ticks"])
-
-
-class NativeSimulation:
-    """The host build's own closed loop (C plant + C core): reference in, one SIM_ROWS per period out."""
-
-    def __init__(self, link: Link, cfg: Config):
-        self.link = link
-        self.cfg = cfg
-        self.hello = handshake(link, cfg, need_plant=True)
-
-    def start(self, scheme: str, eps0: float) -> None:
-        self.link.request(P.SIM_START, struct.pack("<Bd", 0 if scheme == "paper" else 1, eps0))
-
-    def period(self, eps_ref: float, eps_ref_dot: float) -> dict:
-        body = self.link.request(P.SIM_PERIOD, struct.pack("<dd", eps_ref, eps_ref_dot))
-        return P.parse_sim_rows(body, self.hello.real_size, self.cfg.simulation.control_period)
