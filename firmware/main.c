@@ -12,13 +12,14 @@
  *
  * Retries: the reply to the last request is kept with that request; the same request again (the
  * same bytes: type, seq, body) is answered from it without doing anything. A retry of a
- * request answered before the safe state is refused (ERROR SAFE_SINCE): its answer no longer says
- * what the DAC holds. HELLO starts a session: core, law, retry cache, safe state as after a boot. */
+ * request answered before the safe state or a real-time run is refused (ERROR SAFE_SINCE): its
+ * answer no longer says what the DAC holds. HELLO starts a session: core, law, retry cache, safe state as after a boot. */
 #include <math.h>
 #include <string.h>
 
 #include "hal.h"
 #include "hemsmc_core.h"
+#include "link.h"
 #include "protocol.h"
 #include "realtime.h"
 #ifdef HEMSMC_WITH_PLANT
@@ -60,7 +61,7 @@ static int safe_report_pending, held_report_pending;
 static uint32_t tx_dropped;           /* frames that did not fit the board's transmit queue */
 
 /* Queue a whole frame or none of it: the UART never makes the firmware wait. */
-static int transmit(const uint8_t *frame, size_t n)
+int hemsmc_link_transmit(const uint8_t *frame, size_t n)
 {
     if (hemsmc_hal_uart_tx_free() >= n) {
         hemsmc_hal_uart_write(frame, n);
@@ -70,26 +71,31 @@ static int transmit(const uint8_t *frame, size_t n)
     return 0;
 }
 
+uint32_t hemsmc_link_tx_dropped(void)
+{
+    return tx_dropped;
+}
+
 static void dac_write(uint32_t code)
 {
     dac_code = code;
     hemsmc_hal_dac_write(code);
 }
 
-static void put_real(uint8_t *p, hemsmc_real v)
+void hemsmc_put_real(uint8_t *p, hemsmc_real v)
 {
     memcpy(p, &v, sizeof v);          /* little-endian targets */
 }
 
-static hemsmc_real get_real(const uint8_t *p)
+hemsmc_real hemsmc_get_real(const uint8_t *p)
 {
     hemsmc_real v;
     memcpy(&v, p, sizeof v);
     return v;
 }
 
-/* ticks = time * hz without overflow: whole seconds and the rest apart; saturates at 2^32 - 1 */
-static uint32_t ticks_of(uint64_t amount, uint64_t per_second, uint32_t hz)
+/* whole seconds and the rest apart */
+uint32_t hemsmc_ticks_of(uint64_t amount, uint64_t per_second, uint32_t hz)
 {
     const uint64_t t = amount / per_second * hz + amount % per_second * hz / per_second;
     return t > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)t;
@@ -100,7 +106,7 @@ static void send(uint8_t type, uint8_t seq, size_t body_len)
     reply[0] = type;
     reply[1] = seq;
     wire_len = hemsmc_frame_encode(reply, body_len + 2, wire);
-    transmit(wire, wire_len);
+    hemsmc_link_transmit(wire, wire_len);
 }
 
 /* field: byte offset in the request's body of the field at fault; HEMSMC_FIELD_LENGTH for a body
@@ -133,7 +139,7 @@ static void send_reports(void)
         msg[1] = 0;
         msg[2] = HEMSMC_SAFE_SILENCE;
         hemsmc_put_u32(msg + 3, rx.frames_bad);
-        if (transmit(report_wire, hemsmc_frame_encode(msg, 7, report_wire)))
+        if (hemsmc_link_transmit(report_wire, hemsmc_frame_encode(msg, 7, report_wire)))
             safe_report_pending = 0;
     }
     if (held_report_pending && !safe_report_pending) {
@@ -141,7 +147,7 @@ static void send_reports(void)
         msg[1] = 0;
         hemsmc_put_u16(msg + 2, held_code);
         hemsmc_put_u32(msg + 4, held_periods);
-        if (transmit(report_wire, hemsmc_frame_encode(msg, 8, report_wire)))
+        if (hemsmc_link_transmit(report_wire, hemsmc_frame_encode(msg, 8, report_wire)))
             held_report_pending = 0;
     }
 }
@@ -151,10 +157,10 @@ static size_t put_output(uint8_t *p, uint8_t status, const hemsmc_output *out, u
     const size_t R = sizeof(hemsmc_real);
     p[0] = status;
     hemsmc_put_u16(p + 1, out->code);
-    put_real(p + 3, out->field);
-    put_real(p + 3 + R, out->u);
-    put_real(p + 3 + 2 * R, out->s);
-    put_real(p + 3 + 3 * R, out->eps_mat_est);
+    hemsmc_put_real(p + 3, out->field);
+    hemsmc_put_real(p + 3 + R, out->u);
+    hemsmc_put_real(p + 3 + 2 * R, out->s);
+    hemsmc_put_real(p + 3 + 3 * R, out->eps_mat_est);
     p[3 + 4 * R] = out->evaluations;
     hemsmc_put_u32(p + 4 + 4 * R, ticks);
     return 8 + 4 * R;
@@ -224,9 +230,9 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
         return;
     }
     commit = body[0] & HEMSMC_UPDATE_COMMIT;
-    in.eps = get_real(body + 1);
-    in.eps_ref = get_real(body + 1 + R);
-    in.eps_ref_dot = get_real(body + 1 + 2 * R);
+    in.eps = hemsmc_get_real(body + 1);
+    in.eps_ref = hemsmc_get_real(body + 1 + R);
+    in.eps_ref_dot = hemsmc_get_real(body + 1 + 2 * R);
     t0 = hemsmc_hal_ticks();
     if (hemsmc_update(&ws, &in, commit, &out) != HEMSMC_OK) {
         send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_UPDATE, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
@@ -297,20 +303,37 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
 }
 #endif
 
+/* A real-time run has the DAC (and leaves it at the safe code): the lockstep session lets go. Its
+ * watchdog stops until the next committed update, and a retry of a request answered before the
+ * run is refused, as after the safe state. */
+static void release_dac(void)
+{
+    armed = 0;
+    safe = 1;
+    dac_code = HEMSMC_SAFE_CODE;
+    if (cache_state == CACHE_REPLY)
+        cache_state = CACHE_STALE;
+}
+
 static void handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
-    if (hemsmc_rt_handle(payload, len))
-        return;                       /* a real-time message, or one refused while a run is on */
+    int rt;
     if (holding) {                    /* the host is back: its requests are the clock again */
         holding = 0;
         held_code = (uint16_t)dac_code;
         held_report_pending = 1;
         send_reports();
     }
+    rt = hemsmc_rt_handle(payload, len);
+    if (rt) {                         /* a real-time message, or one refused while a run is on */
+        if (rt == HEMSMC_RT_TOOK_DAC)
+            release_dac();
+        return;
+    }
     if (cache_state != CACHE_EMPTY && len == cache_len && !memcmp(payload, cache_request, len)) {
         if (cache_state == CACHE_REPLY)
-            transmit(wire, wire_len);   /* a retry: answer again, do not redo */
+            hemsmc_link_transmit(wire, wire_len);   /* a retry: answer again, do not redo */
         else
             send_error(seq, HEMSMC_ERR_SAFE_SINCE, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
@@ -379,8 +402,8 @@ static void firmware_init(void)
     hemsmc_rx_init(&rx);
     reset_session();
     hemsmc_rt_init();
-    safe_ticks = ticks_of(HEMSMC_SAFE_TIMEOUT_US, 1000000u, hz);
-    period_ticks = ticks_of(HEMSMC_CONTROL_PERIOD_NS, 1000000000u, hz);
+    safe_ticks = hemsmc_ticks_of(HEMSMC_SAFE_TIMEOUT_US, 1000000u, hz);
+    period_ticks = hemsmc_ticks_of(HEMSMC_CONTROL_PERIOD_NS, 1000000000u, hz);
     if (period_ticks == 0)
         period_ticks = 1;
     last_ticks = hemsmc_hal_ticks();

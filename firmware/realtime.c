@@ -22,6 +22,7 @@
 #include "hal.h"
 #include "hemsmc_core.h"
 #include "hemsmc_realtime.h"
+#include "link.h"
 #include "protocol.h"
 #include "realtime.h"
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
@@ -70,7 +71,8 @@ static volatile uint32_t rows_head, rows_tail;
 
 static hemsmc_workspace ws;   /* its own core state: a lockstep session never touches it */
 static volatile uint8_t state = HEMSMC_RT_IDLE, end_reason, report_due;
-static uint8_t source, last_start_seq;
+static uint8_t source;
+static uint8_t last_start[1 + 11];   /* seq and body of the RT_START that began the run: its retry */
 static uint32_t periods_wanted, prefill, rate_hz, period_ticks, safe_ticks, last_rx;
 
 /* tick state: written by the tick only (read by reports) */
@@ -85,52 +87,67 @@ static rt_row pending;
 static volatile uint32_t n_periods, n_updates, n_overruns, n_skipped, n_underruns, n_late, n_overflow,
     n_rows, n_rows_dropped, n_rejected, ticks_max, interval_min, interval_max, n_late_ticks;
 static uint8_t overran;   /* the last update ran into the next period */
-static uint32_t tx_dropped;
+static uint32_t tx_dropped_at_start;   /* the link's count when the run started */
 
 static uint8_t out[HEMSMC_WIRE_MAX(REPORT_BODY + 2)];
 static uint8_t msg[REPORT_BODY + 2];
 
-static void put_real(uint8_t *p, hemsmc_real v)
-{
-    memcpy(p, &v, sizeof v);
-}
-
-static hemsmc_real get_real(const uint8_t *p)
-{
-    hemsmc_real v;
-    memcpy(&v, p, sizeof v);
-    return v;
-}
-
-/* a whole frame or none, never waiting (as main.c's transmit) */
+/* a whole frame or none, never waiting (main.c's transmit path) */
 static int send_frame(uint8_t type, uint8_t seq, size_t body_len)
 {
-    size_t n;
     msg[0] = type;
     msg[1] = seq;
-    n = hemsmc_frame_encode(msg, body_len + 2, out);
-    if (hemsmc_hal_uart_tx_free() < n) {
-        tx_dropped++;
-        return 0;
-    }
-    hemsmc_hal_uart_write(out, n);
-    return 1;
+    return hemsmc_link_transmit(out, hemsmc_frame_encode(msg, body_len + 2, out));
 }
 
-/* the ERROR body of main.c: error, type of the request, field, expected length (none named here) */
-static void send_error(uint8_t seq, uint8_t error, uint8_t type)
+/* the ERROR body of main.c: error, type of the request, field, expected length */
+static void send_error(uint8_t seq, uint8_t error, uint8_t type, uint8_t field, uint8_t expected)
 {
     msg[2] = error;
     msg[3] = type;
-    msg[4] = HEMSMC_FIELD_NONE;
-    msg[5] = HEMSMC_FIELD_NONE;
+    msg[4] = field;
+    msg[5] = expected;
     send_frame(HEMSMC_MSG_ERROR, seq, 4);
 }
 
+/* 1 when the body has the length it must have, else an ERROR that says which */
+static int length_ok(uint8_t seq, uint8_t type, size_t len, size_t want)
+{
+    if (len == want)
+        return 1;
+    send_error(seq, HEMSMC_ERR_LENGTH, type, HEMSMC_FIELD_LENGTH, (uint8_t)(want > 255 ? 255 : want));
+    return 0;
+}
+
+/* Rings, tick state and counters of a new run (all zero after a boot). */
+static void reset_run(void)
+{
+    hemsmc_init(&ws);
+    ring_head = ring_tail = 0;
+    rows_head = rows_tail = 0;
+    started = skip = have_pending = 0;
+    phase = 0;
+    phase_k = 0;
+    n_periods = n_updates = n_overruns = n_skipped = n_underruns = n_late = n_overflow = 0;
+    n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = n_late_ticks = 0;
+    overran = 0;
+    interval_min = 0xFFFFFFFFu;
+    tx_dropped_at_start = hemsmc_link_tx_dropped();
+    end_reason = HEMSMC_RT_END_NONE;
+    report_due = 0;
+}
+
+/* The mode as after a boot: idle, the safe code, no run. */
 void hemsmc_rt_init(void)
 {
-    safe_ticks = (uint32_t)((uint64_t)HEMSMC_SAFE_TIMEOUT_US * hemsmc_hal_tick_hz() / 1000000u);
-    hemsmc_init(&ws);
+    safe_ticks = hemsmc_ticks_of(HEMSMC_SAFE_TIMEOUT_US, 1000000u, hemsmc_hal_tick_hz());
+    state = HEMSMC_RT_IDLE;
+    safe = 1;
+    code = HEMSMC_SAFE_CODE;
+    source = 0;
+    memset(last_start, 0, sizeof last_start);
+    periods_wanted = prefill = rate_hz = period_ticks = last_rx = 0;
+    reset_run();
 }
 
 int hemsmc_rt_active(void)
@@ -342,21 +359,21 @@ static void ack(uint8_t seq, uint8_t status)
     send_frame(HEMSMC_MSG_RT_ACK, seq, 14);
 }
 
-static void start(uint8_t seq, const uint8_t *body, size_t len)
+/* 1 when a run began */
+static int start(uint8_t seq, const uint8_t *body, size_t len)
 {
     uint32_t period_us;
-    if (len != 11) {
-        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_RT_START);
-        return;
-    }
+    if (!length_ok(seq, HEMSMC_MSG_RT_START, len, 11))
+        return 0;
     if (state != HEMSMC_RT_IDLE) {
-        ack(seq, seq == last_start_seq ? HEMSMC_RT_OK : HEMSMC_RT_BUSY);   /* a retry is answered again */
-        return;
+        /* a retry (the same seq and body) is answered again, any other start is refused */
+        ack(seq, seq == last_start[0] && !memcmp(body, last_start + 1, 11) ? HEMSMC_RT_OK : HEMSMC_RT_BUSY);
+        return 0;
     }
     period_us = hemsmc_get_u32(body + 7);
     if (body[0] > 1 || (period_us && (period_us < 10 || 1000000u % period_us))) {
         ack(seq, HEMSMC_RT_BAD);
-        return;
+        return 0;
     }
     source = body[0];
     periods_wanted = hemsmc_get_u32(body + 1);
@@ -365,34 +382,22 @@ static void start(uint8_t seq, const uint8_t *body, size_t len)
         prefill = HEMSMC_RT_BUFFER;
     rate_hz = period_us ? 1000000u / period_us : HEMSMC_RT_RATE_HZ;
     period_ticks = hemsmc_hal_tick_hz() / rate_hz;
-    last_start_seq = seq;
-    hemsmc_init(&ws);
+    last_start[0] = seq;
+    memcpy(last_start + 1, body, 11);
+    reset_run();
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
     hemsmc_va_reset();
 #endif
-    ring_head = ring_tail = 0;
-    rows_head = rows_tail = 0;
-    started = skip = have_pending = 0;
-    phase = 0;
-    phase_k = 0;
-    n_periods = n_updates = n_overruns = n_skipped = n_underruns = n_late = n_overflow = 0;
-    n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = n_late_ticks = 0;
-    overran = 0;
-    interval_min = 0xFFFFFFFFu;
-    tx_dropped = 0;
-    end_reason = HEMSMC_RT_END_NONE;
-    report_due = 0;
     state = HEMSMC_RT_ARMED;
     ack(seq, HEMSMC_RT_OK);
+    return 1;
 }
 
 static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
 {
     uint32_t first, i, n;
-    if (len < 5 || len != 5 + (size_t)body[4] * 2 * RS) {
-        send_error(seq, HEMSMC_ERR_LENGTH, HEMSMC_MSG_RT_REF);
+    if (!length_ok(seq, HEMSMC_MSG_RT_REF, len, len < 5 ? 5 : 5 + (size_t)body[4] * 2 * RS))
         return;
-    }
     first = hemsmc_get_u32(body);
     n = body[4];
     for (i = 0; i < n; ++i) {
@@ -404,19 +409,19 @@ static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
         }
         r = &ring[head % HEMSMC_RT_BUFFER];
         r->period = first + i;
-        r->ref = get_real(body + 5 + i * 2 * RS);
-        r->ref_dot = get_real(body + 5 + i * 2 * RS + RS);
+        r->ref = hemsmc_get_real(body + 5 + i * 2 * RS);
+        r->ref_dot = hemsmc_get_real(body + 5 + i * 2 * RS + RS);
         ring_head = head + 1;
     }
 }
 
-static void report(uint8_t seq)
+static int report(uint8_t seq)
 {
     uint8_t *p = msg + 2;
     /* the u32 fields from offset 5, in the order of host/protocol.py RT_REPORT_FIELDS */
     const uint32_t v[16] = {
         n_periods, n_updates, n_overruns, n_skipped, n_underruns, n_late, n_overflow, n_rows,
-        n_rows_dropped, tx_dropped, n_rejected, ticks_max,
+        n_rows_dropped, hemsmc_link_tx_dropped() - tx_dropped_at_start, n_rejected, ticks_max,
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
         hemsmc_va_ticks_max(),
 #else
@@ -434,28 +439,32 @@ static void report(uint8_t seq)
     hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
     hemsmc_put_u32(p + 71, periods_wanted);
     hemsmc_put_u32(p + 75, n_late_ticks);
-    send_frame(HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
+    return send_frame(HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
 }
 
 int hemsmc_rt_handle(const uint8_t *payload, size_t len)
 {
     const uint8_t type = payload[0], seq = payload[1];
     const uint8_t *body = payload + 2;
+    int taken = HEMSMC_RT_TAKEN;
     switch (type) {
     case HEMSMC_MSG_RT_START:
-        start(seq, body, len - 2);
+        taken = start(seq, body, len - 2) ? HEMSMC_RT_TOOK_DAC : HEMSMC_RT_TAKEN;
         break;
     case HEMSMC_MSG_RT_REF:
         ref_frame(seq, body, len - 2);
         break;
     case HEMSMC_MSG_RT_STOP:
+        if (!length_ok(seq, type, len - 2, 0))
+            break;
         if (state != HEMSMC_RT_IDLE)
             finish(HEMSMC_RT_END_STOP);
         report_due = 0;
-        report(seq);
+        (void)report(seq);
         break;
     case HEMSMC_MSG_RT_STATUS:
-        report(seq);
+        if (length_ok(seq, type, len - 2, 0))
+            (void)report(seq);
         break;
     case HEMSMC_MSG_HELLO:            /* a new session would reset the core under the running loop */
     case HEMSMC_MSG_UPDATE:
@@ -463,13 +472,14 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
     case HEMSMC_MSG_SIM_PERIOD:
         if (state == HEMSMC_RT_IDLE)
             return 0;
-        send_error(seq, HEMSMC_ERR_RT_BUSY, type);   /* the DAC is the real-time loop's */
+        /* the DAC is the real-time loop's */
+        send_error(seq, HEMSMC_ERR_RT_BUSY, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         break;
     default:
         return 0;
     }
     last_rx = hemsmc_hal_ticks();
-    return 1;
+    return taken;
 }
 
 static void send_rows(void)
@@ -485,11 +495,11 @@ static void send_rows(void)
         hemsmc_put_u16(p + 9, r->code);
         hemsmc_put_u16(p + 11, r->level);
         hemsmc_put_u32(p + 13, r->ticks);
-        put_real(p + 17, r->eps);
-        put_real(p + 17 + RS, r->ref);
-        put_real(p + 17 + 2 * RS, r->u);
-        put_real(p + 17 + 3 * RS, r->s);
-        put_real(p + 17 + 4 * RS, r->truth);
+        hemsmc_put_real(p + 17, r->eps);
+        hemsmc_put_real(p + 17 + RS, r->ref);
+        hemsmc_put_real(p + 17 + 2 * RS, r->u);
+        hemsmc_put_real(p + 17 + 3 * RS, r->s);
+        hemsmc_put_real(p + 17 + 4 * RS, r->truth);
         msg[0] = HEMSMC_MSG_RT_ROW;
         msg[1] = 0;
         n = hemsmc_frame_encode(msg, ROW_BODY + 2, out);
@@ -508,8 +518,6 @@ void hemsmc_rt_poll(void)
     send_rows();
     if (st != HEMSMC_RT_IDLE && HEMSMC_RT_LINK_LOSS_SAFE && hemsmc_hal_ticks() - last_rx > safe_ticks)
         finish(HEMSMC_RT_END_LINK);
-    if (report_due && rows_tail == rows_head) {   /* the report follows the last row */
-        report_due = 0;
-        report(0);
-    }
+    if (report_due && rows_tail == rows_head && report(0))   /* the report follows the last row, */
+        report_due = 0;                                     /* and waits for room as rows do */
 }

@@ -12,8 +12,11 @@
 #include <stdint.h>
 
 void hemsmc_rt_init(void);
-/* A frame's payload (type, seq, body). Returns 1 when the real-time mode took it (its own messages,
- * and lockstep ones while a run is on, which are refused), 0 for the lockstep dispatcher. */
+/* A frame's payload (type, seq, body). Returns HEMSMC_RT_TAKEN when the real-time mode took it (its
+ * own messages, and lockstep ones while a run is on, which are refused), HEMSMC_RT_TOOK_DAC when it
+ * was an RT_START that began a run (the DAC is the run's from now on), 0 for the lockstep dispatcher. */
+#define HEMSMC_RT_TAKEN 1
+#define HEMSMC_RT_TOOK_DAC 2
 int hemsmc_rt_handle(const uint8_t *payload, size_t len);
 /* Once per main-loop pass: telemetry out, prefill, link watchdog, end report. */
 void hemsmc_rt_poll(void);

@@ -244,7 +244,7 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386") -> dict:
     out_dir = Path(out_dir)
     gen = render.generate(cfg, plant=False)
     render.write(gen, out_dir)
-    for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h", "realtime.c", "realtime.h",
+    for name in ("main.c", "protocol.c", "protocol.h", "hal.h", "txq.c", "txq.h", "realtime.c", "realtime.h", "link.h",
                  "virtual_actuator.h"):
         shutil.copy2(FIRMWARE_DIR / name, out_dir / name)
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,

@@ -49,7 +49,10 @@ def test_each_target_passes_its_corpus_and_a_smoke_run(built):
 # Firmware that breaks an invariant, and a seed of the corpus that shows it at once
 MUTANTS = {
     "reports a code it did not write": ("dac_write(out.code);", "dac_write(out.code ^ 1u);"),
-    "answers a retry after SAFE from the cache": ("cache_state = CACHE_STALE;", "(void)0;"),
+    "answers a retry after SAFE from the cache": ("            cache_state = CACHE_STALE;\n        return;",
+                                                  "        return;"),
+    "keeps its lockstep session through a real-time run": ("        if (rt == HEMSMC_RT_TOOK_DAC)\n            release_dac();",
+                                                           "        (void)0;"),
     "lets incoming bytes hold off the watchdog": ("            handle(request, (size_t)n);\n    }\n    watch();",
                                                   "            handle(request, (size_t)n);\n    } else\n        watch();"),
 }

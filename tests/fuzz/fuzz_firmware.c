@@ -1,31 +1,45 @@
-/* libFuzzer harness of the firmware: main.c with a stubbed board, run pass by pass on a fake clock.
+/* libFuzzer harness of the firmware: main.c and realtime.c with a stubbed board, run pass by pass on a
+ * fake clock, the control timer's ticks between passes as an interrupt comes.
  *
  * FUZZ_HANDLERS = 0 (the byte stream): the input is what arrives on the UART, one byte per pass,
  *   a byte time apart.
  * FUZZ_HANDLERS = 1 (the handlers past the CRC): the input is a script of operations: a payload
- *   framed with a correct CRC, raw garbage, an idle gap, the last frame again (a retry), or a
- *   transmit stall (a host that stops reading) switched on or off.
+ *   framed with a correct CRC, raw garbage, an idle gap, the last frame again (a retry), a transmit
+ *   stall (a host that stops reading) switched on or off, the time the next control updates take
+ *   (overruns), a late control tick.
  * The fake clock starts where the input says, so that the tick counter wraps during a run; every
  * run ends with silence longer than link.safe_timeout.
  *
- * Invariants asserted after every pass (abort() on a violation, which libFuzzer reports):
+ * This file is built without the fuzzer's coverage (the firmware, fuzz_main.c, has it) and decodes
+ * with its own copy of protocol.c (renamed shadow_*), so that the fuzzer follows the firmware only.
+ *
+ * Invariants asserted after every pass and every tick (abort() on a violation, which libFuzzer
+ * reports):
  *  - every frame out decodes (COBS and CRC), has a known type and that type's exact length;
  *  - every DAC code written is in 0 .. 2^dac.bits;
- *  - a RESPONSE that says "committed" carries the code written in that pass, one that does not
- *    comes with no DAC write but the safe code;
- *  - a retry (the same request again) changes no state: workspace, DAC and session as they were,
- *    and its answer is the first answer again (or ERROR SAFE_SINCE after the safe state);
- *  - once safe_timeout has passed since the last accepted committed update, the DAC is at the safe
- *    code, and not before (whatever arrived meanwhile); the SAFE report goes out as soon as the
- *    transmit queue has room. */
+ *  - lockstep: a RESPONSE that says "committed" carries the code written in that pass, one that
+ *    does not comes with no DAC write but the safe code; a retry (the same request again) changes
+ *    no state: workspace, DAC and session as they were, and its answer is the first answer again
+ *    (or ERROR SAFE_SINCE after the safe state or a real-time run); once safe_timeout has passed
+ *    since the last accepted committed update, the DAC is at the safe code, and not before
+ *    (whatever arrived meanwhile); the SAFE report goes out as soon as the transmit queue has room;
+ *  - with no session armed and no real-time run, the DAC is at the safe code;
+ *  - real-time: RT_START is accepted exactly when it is valid and no run is on; the timer starts
+ *    only for an armed run, once; while a run is on the DAC is written only by the ticks (and the
+ *    safe code at its end), lockstep requests are refused (ERROR RT_BUSY) and touch nothing; the
+ *    code of each telemetry row is the code its tick wrote, rows in order; a safe, underrun (with
+ *    realtime.underrun = "safe") or rejected row holds the safe code; a run ends on the safe code,
+ *    with its report; with realtime.link_loss = "safe" no run outlives safe_timeout of silence. */
 #include <stdint.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#ifndef HEMSMC_NO_MAIN
-#define HEMSMC_NO_MAIN
-#endif
-#include "main.c"
+#include "fuzz_firmware.h"
+#include "hal.h"
+#include "hemsmc_core.h"
+#include "hemsmc_realtime.h"
+#include "protocol.h"
 
 #ifndef FUZZ_HANDLERS
 #define FUZZ_HANDLERS 0
@@ -33,8 +47,7 @@
 #ifndef FUZZ_TICK_HZ
 #define FUZZ_TICK_HZ 1000000u
 #endif
-
-#include <stdio.h>
+#define MAX_TICKS_PER_INPUT 256u      /* control ticks one input may cause (keeps every input short) */
 
 #define CHECK(cond)                                                                                \
     do {                                                                                           \
@@ -48,19 +61,37 @@ static void fuzz_fail(const char *what, int line)
     abort();
 }
 
+/* -DFUZZ_TRACE: every frame in and out, tick and end of a run on stderr (to read a finding) */
+#ifdef FUZZ_TRACE
+#define TRACE(...) fprintf(stderr, __VA_ARGS__)
+#else
+#define TRACE(...) ((void)0)
+#endif
+
+#define RS sizeof(hemsmc_real)
+#define RT_ROW_BODY (17 + 5 * RS)
+#define RT_REPORT_BODY 79u
+
 /* ---- the stub board ---- */
 static uint64_t now;                  /* fake time in ticks; the firmware sees its low 32 bits */
 static const uint8_t *uart_in;
 static size_t uart_in_len, uart_in_pos;
 static int tx_stalled;
 static uint8_t tx_buf[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX) * 4];
-static size_t tx_len;                 /* bytes written in this pass */
-static uint32_t dac_writes_in_pass, dac_now, dac_first_in_pass;
+static size_t tx_len;                 /* bytes written in this pass or tick */
+static uint32_t dac_writes, dac_now, dac_first;   /* DAC writes in this pass or tick */
+static int in_tick;
+static uint32_t tick_clock_reads;     /* hemsmc_hal_ticks() calls in this tick */
+static uint64_t tick_cost;            /* ticks an update takes (seen from its second clock read on) */
+static int timer_on, timer_started, timer_stopped;
+static uint64_t timer_period, grid, fire_at;   /* the timer's next period; when it fires */
+static uint32_t ticks_done;
 
 void hemsmc_hal_init(void) {}
 
 int hemsmc_hal_uart_read(uint8_t *byte)
 {
+    CHECK(!in_tick);
     if (uart_in_pos >= uart_in_len)
         return 0;
     *byte = uart_in[uart_in_pos++];
@@ -69,12 +100,13 @@ int hemsmc_hal_uart_read(uint8_t *byte)
 
 size_t hemsmc_hal_uart_tx_free(void)
 {
+    CHECK(!in_tick);                  /* the control path never touches the UART */
     return tx_stalled ? 0 : sizeof tx_buf - tx_len;
 }
 
 void hemsmc_hal_uart_write(const uint8_t *buf, size_t n)
 {
-    CHECK(!tx_stalled && n <= sizeof tx_buf - tx_len);
+    CHECK(!in_tick && !tx_stalled && n <= sizeof tx_buf - tx_len);
     memcpy(tx_buf + tx_len, buf, n);
     tx_len += n;
 }
@@ -83,6 +115,8 @@ void hemsmc_hal_poll(void) {}
 
 uint32_t hemsmc_hal_ticks(void)
 {
+    if (in_tick && tick_clock_reads++ > 0)
+        return (uint32_t)(now + tick_cost);
     return (uint32_t)now;
 }
 
@@ -94,21 +128,30 @@ uint32_t hemsmc_hal_tick_hz(void)
 void hemsmc_hal_dac_write(uint32_t code)
 {
     CHECK(code <= (1u << HEMSMC_DAC_BITS));
-    if (dac_writes_in_pass++ == 0)
-        dac_first_in_pass = code;
+    if (dac_writes++ == 0)
+        dac_first = code;
     dac_now = code;
 }
 
 void hemsmc_hal_control_timer_start(uint32_t rate_hz)
 {
-    (void)rate_hz;
+    CHECK(!in_tick && !timer_on && rate_hz > 0 && rate_hz <= FUZZ_TICK_HZ);
+    timer_on = 1;
+    timer_started = 1;
+    timer_period = FUZZ_TICK_HZ / rate_hz;
+    grid = fire_at = now + timer_period;
 }
 
-void hemsmc_hal_control_timer_stop(void) {}
+void hemsmc_hal_control_timer_stop(void)
+{
+    timer_on = 0;
+    timer_stopped = 1;
+}
 
 uint32_t hemsmc_hal_strain_read(void)
 {
-    return 0;
+    CHECK(in_tick);
+    return (uint32_t)(now * 2654435761u) >> 16;   /* any count of a 16-bit ADC */
 }
 
 /* ---- what the harness knows, independently of the firmware's own state ---- */
@@ -116,6 +159,7 @@ static const uint64_t SAFE_TICKS = (uint64_t)HEMSMC_SAFE_TIMEOUT_US * FUZZ_TICK_
 static hemsmc_rx shadow;              /* decodes the input as the firmware does */
 static hemsmc_rx out_rx;              /* decodes the output */
 static uint8_t shadow_frame[HEMSMC_FRAME_MAX];
+/* lockstep */
 static uint8_t last_req[HEMSMC_FRAME_MAX], last_reply[HEMSMC_FRAME_MAX];
 static size_t last_req_len, last_reply_len;
 static int have_last_req, went_safe_since_req;
@@ -124,6 +168,20 @@ static uint64_t t_commit;
 static uint32_t committed_code;
 static int safe_h, safe_report_due;
 static uint64_t t_fire;
+/* real-time */
+#define RT_IDLE 0
+#define RT_ARMED 1
+#define RT_RUNNING 2
+static int rt_h;
+static uint8_t rt_start_frame[2 + 11];     /* the RT_START that began the run */
+static int rt_started_once;
+static uint64_t rt_last_rx;
+static uint32_t rows_h;               /* rows the ticks of this run made */
+static int64_t last_row_out;          /* the last row number sent, -1 none */
+#define ROW_CODES 256u
+static uint16_t row_code[ROW_CODES];  /* the code each row's tick left on the DAC, by row number */
+static int rt_report_due;
+
 static uint64_t period_ticks_h(void)
 {
     const uint64_t t = (uint64_t)HEMSMC_CONTROL_PERIOD_NS * FUZZ_TICK_HZ / 1000000000u;
@@ -133,17 +191,16 @@ static uint64_t period_ticks_h(void)
 
 static size_t reply_body_len(uint8_t type)
 {
-    const size_t R = sizeof(hemsmc_real);
     switch (type) {
     case HEMSMC_MSG_HELLO_ACK:
         return 26;
     case HEMSMC_MSG_RESPONSE:
-        return 8 + 4 * R;
+        return 8 + 4 * RS;
 #ifdef HEMSMC_WITH_PLANT
     case HEMSMC_MSG_SIM_ACK:
         return 0;
     case HEMSMC_MSG_SIM_ROWS:
-        return 8 + 4 * R + 12 + 16 * HEMSMC_CONTROL_PERIOD;
+        return 8 + 4 * RS + 12 + 16 * HEMSMC_CONTROL_PERIOD;
 #endif
     case HEMSMC_MSG_SAFE:
         return 5;
@@ -151,6 +208,12 @@ static size_t reply_body_len(uint8_t type)
         return 6;
     case HEMSMC_MSG_ERROR:
         return 4;
+    case HEMSMC_MSG_RT_ACK:
+        return 14;
+    case HEMSMC_MSG_RT_ROW:
+        return RT_ROW_BODY;
+    case HEMSMC_MSG_RT_REPORT:
+        return RT_REPORT_BODY;
     default:
         return (size_t)-1;
     }
@@ -170,51 +233,155 @@ static int input_valid(const uint8_t *p)
     return 1;
 }
 
+static int is_rt_type(uint8_t type)
+{
+    return type >= HEMSMC_MSG_RT_START && type <= HEMSMC_MSG_RT_STATUS;
+}
+
+static int is_lockstep_type(uint8_t type)
+{
+    return type == HEMSMC_MSG_HELLO || type == HEMSMC_MSG_UPDATE || type == HEMSMC_MSG_SIM_START
+           || type == HEMSMC_MSG_SIM_PERIOD;
+}
+
+/* RT_START's body as the firmware must judge it: 11 bytes, source 0 or 1, period 0 (the config's)
+ * or 10 us .. 1 s dividing 1 s */
+static int rt_start_valid(const uint8_t *f, size_t len)
+{
+    uint32_t period_us;
+    if (len != 2 + 11 || f[2] > 1)
+        return 0;
+    period_us = shadow_get_u32(f + 2 + 7);
+    return !period_us || (period_us >= 10 && 1000000u % period_us == 0);
+}
+
+/* What ends a run: the DAC at the safe code, the model idle, a report due. */
+static void rt_ended(void)
+{
+    CHECK(rt_h != RT_IDLE && !timer_on);
+    CHECK(dac_writes >= 1 && dac_now == HEMSMC_SAFE_CODE);
+    rt_h = RT_IDLE;
+    rt_report_due = 1;
+}
+
+/* A frame out that the real-time mode sent unasked (a ROW, the report at the end of a run): checked
+ * here, 1. Anything else (an answer) 0. *answer_due: a report answers this pass's request. */
+static int check_rt_frame(const uint8_t *out, int *answer_due)
+{
+    if (out[0] == HEMSMC_MSG_RT_ROW) {
+        const uint32_t row = shadow_get_u32(out + 2);
+        const uint8_t flags = out[10];
+        const uint16_t code = shadow_get_u16(out + 11);
+        CHECK(out[1] == 0 && rt_started_once);
+        CHECK((int64_t)row > last_row_out && row < rows_h);      /* in order, made by a tick */
+        if (rows_h - row <= ROW_CODES)
+            CHECK(code == row_code[row % ROW_CODES]);
+        if (flags & HEMSMC_RT_F_SAFE)
+            CHECK(code == HEMSMC_SAFE_CODE);
+        if ((flags & HEMSMC_RT_F_REJECTED) || (HEMSMC_RT_UNDERRUN_SAFE && (flags & HEMSMC_RT_F_UNDERRUN)))
+            CHECK(flags & HEMSMC_RT_F_SAFE);
+        last_row_out = row;
+        return 1;
+    }
+    if (out[0] == HEMSMC_MSG_RT_REPORT && *answer_due && out[1] == shadow_frame[1]) {
+        *answer_due = 0;                          /* the answer comes first (it is sent in handle) */
+        return 0;
+    }
+    if (out[0] == HEMSMC_MSG_RT_REPORT && out[1] == 0) {
+        /* the report at the end of a run, unasked, after its last row */
+        CHECK(rt_report_due && rt_h == RT_IDLE);
+        CHECK(out[2] == RT_IDLE && out[3] != HEMSMC_RT_END_NONE && out[4] == 1
+              && shadow_get_u16(out + 5) == HEMSMC_SAFE_CODE);
+        rt_report_due = 0;
+        return 1;
+    }
+    return 0;
+}
+
 /* One pass of the firmware at the current fake time, then every invariant. */
 static void pass(void)
 {
-    static hemsmc_workspace ws_before;
+    static uint8_t ws_before[sizeof(hemsmc_workspace)];
     uint8_t out[HEMSMC_FRAME_MAX];
-    int completed = 0, retry = 0, is_hello = 0, is_commit = 0, n;
-    const int stale_before = went_safe_since_req, safe_before = safe;
-    size_t req_len = 0, i;
+    int completed = 0, retry = 0, is_hello = 0, is_commit = 0, by_rt = 0, rt_accept = 0, report_due = 0, n;
+    const int stale_before = went_safe_since_req, rt_before = rt_h;
+    const int safe_before = fuzz_fw_safe();
+    uint8_t type = 0;
+    size_t req_len = 0, i, ws_len;
+    const void *ws = fuzz_fw_state(&ws_len);
     tx_len = 0;
-    dac_writes_in_pass = 0;
+    dac_writes = 0;
+    timer_started = timer_stopped = 0;
     if (uart_in_pos < uart_in_len) {
-        n = hemsmc_rx_byte(&shadow, uart_in[uart_in_pos], shadow_frame, sizeof shadow_frame);
+        n = shadow_rx_byte(&shadow, uart_in[uart_in_pos], shadow_frame, sizeof shadow_frame);
         if (n > 0) {
             completed = 1;
             req_len = (size_t)n;
-            retry = have_last_req && req_len == last_req_len && !memcmp(shadow_frame, last_req, req_len);
-            is_hello = shadow_frame[0] == HEMSMC_MSG_HELLO && req_len == 2 + 4 && !retry;
-            is_commit = shadow_frame[0] == HEMSMC_MSG_UPDATE && req_len == 2 + 1 + 3 * sizeof(hemsmc_real)
+            type = shadow_frame[0];
+            TRACE("%llu in  %02x seq %u len %zu\n", (unsigned long long)now, type, shadow_frame[1], req_len);
+            by_rt = is_rt_type(type) || (rt_h != RT_IDLE && is_lockstep_type(type));
+            retry = !by_rt && have_last_req && req_len == last_req_len && !memcmp(shadow_frame, last_req, req_len);
+            is_hello = !by_rt && type == HEMSMC_MSG_HELLO && req_len == 2 + 4 && !retry;
+            is_commit = !by_rt && type == HEMSMC_MSG_UPDATE && req_len == 2 + 1 + 3 * RS
                         && shadow_frame[2] == HEMSMC_UPDATE_COMMIT && !retry && input_valid(shadow_frame + 3);
+            rt_accept = type == HEMSMC_MSG_RT_START && rt_h == RT_IDLE && rt_start_valid(shadow_frame, req_len);
+            report_due = (type == HEMSMC_MSG_RT_STOP || type == HEMSMC_MSG_RT_STATUS) && req_len == 2;
         }
     }
-    if (retry)
-        memcpy(&ws_before, &ws, sizeof ws);
-    firmware_poll();
+    CHECK(ws_len == sizeof ws_before);
+    if (retry || by_rt)
+        memcpy(ws_before, ws, ws_len);
+    fuzz_fw_poll();
 
     /* what the request did to the session */
+    if (by_rt) {                                  /* the lockstep core is not the real-time mode's */
+        CHECK(!memcmp(ws_before, ws, ws_len));
+        if (rt_h != RT_IDLE || rt_accept)
+            rt_last_rx = now;
+    }
+    if (rt_accept) {                              /* armed; the lockstep session lets the DAC go */
+        rt_h = RT_ARMED;
+        memcpy(rt_start_frame, shadow_frame, sizeof rt_start_frame);
+        rt_started_once = 1;
+        rows_h = 0;
+        last_row_out = -1;
+        rt_report_due = 0;
+        armed_h = 0;
+        safe_h = 1;
+        if (have_last_req)
+            went_safe_since_req = 1;
+    }
+    if (timer_started) {
+        CHECK(rt_h == RT_ARMED);
+        rt_h = RT_RUNNING;
+    }
+    if (timer_stopped)
+        rt_ended();
+    if (completed && type == HEMSMC_MSG_RT_STOP && req_len == 2)
+        rt_report_due = 0;                        /* its answer is the report (again on a retry) */
+    if (rt_before != RT_IDLE)                     /* during a run only its end writes the DAC */
+        CHECK(dac_writes == 0 || (timer_stopped && dac_now == HEMSMC_SAFE_CODE));
     if (is_hello) {                               /* a new session: as after a boot */
-        CHECK(dac_writes_in_pass == 1 && dac_now == HEMSMC_SAFE_CODE);
+        CHECK(dac_writes == 1 && dac_now == HEMSMC_SAFE_CODE);
         armed_h = 0;
         safe_h = 1;
         safe_report_due = 0;
     }
     if (is_commit) {                              /* accepted: the watchdog starts again */
-        CHECK(dac_writes_in_pass == 1);
+        CHECK(dac_writes == 1);
         armed_h = 1;
         safe_h = 0;
         t_commit = now;
         committed_code = dac_now;
     }
+    if (rt_h == RT_IDLE && !armed_h)              /* no session armed, no run: the safe code */
+        CHECK(dac_now == HEMSMC_SAFE_CODE);
     if (retry) {                                  /* changes nothing (but a safe state now due) */
-        CHECK(!memcmp(&ws_before, &ws, sizeof ws));
-        CHECK(dac_writes_in_pass == 0
-              || (dac_writes_in_pass == 1 && dac_now == HEMSMC_SAFE_CODE && !safe_before));
+        CHECK(!memcmp(ws_before, ws, ws_len));
+        CHECK(dac_writes == 0
+              || (dac_writes == 1 && dac_now == HEMSMC_SAFE_CODE && (!safe_before || timer_stopped)));
     }
-    if (completed && !retry) {
+    if (completed && !retry && !by_rt) {
         memcpy(last_req, shadow_frame, req_len);
         last_req_len = req_len;
         last_reply_len = 0;
@@ -222,7 +389,8 @@ static void pass(void)
         went_safe_since_req = 0;
     }
 
-    /* the watchdog: safe exactly when safe_timeout has passed since the last accepted commit */
+    /* the watchdogs: lockstep safe exactly when safe_timeout has passed since the last accepted
+     * commit; a real-time run with link_loss = "safe" ended by then */
     if (armed_h) {
         if (now - t_commit > SAFE_TICKS) {
             CHECK(dac_now == HEMSMC_SAFE_CODE);
@@ -236,13 +404,16 @@ static void pass(void)
             CHECK(dac_now == committed_code);
         }
     }
+    if (HEMSMC_RT_LINK_LOSS_SAFE && rt_h != RT_IDLE)
+        CHECK(now - rt_last_rx <= SAFE_TICKS);
 
     /* every frame out decodes, with its type's exact length, and says what happened */
     for (i = 0; i < tx_len; ++i) {
-        n = hemsmc_rx_byte(&out_rx, tx_buf[i], out, sizeof out);
+        n = shadow_rx_byte(&out_rx, tx_buf[i], out, sizeof out);
         CHECK(n != HEMSMC_RX_BAD);
         if (n <= 0)
             continue;
+        TRACE("%llu out %02x seq %u len %d\n", (unsigned long long)now, out[0], out[1], n);
         CHECK((size_t)n == 2 + reply_body_len(out[0]));
         if (out[0] == HEMSMC_MSG_SAFE) {
             CHECK(safe_report_due && out[1] == 0 && out[2] == HEMSMC_SAFE_SILENCE);
@@ -250,11 +421,29 @@ static void pass(void)
             continue;
         }
         if (out[0] == HEMSMC_MSG_SAFE_HELD) {
-            CHECK(out[1] == 0 && hemsmc_get_u16(out + 2) == HEMSMC_SAFE_CODE);
-            CHECK(hemsmc_get_u32(out + 4) <= (now - t_fire) / PERIOD_TICKS);
+            CHECK(out[1] == 0 && shadow_get_u16(out + 2) == HEMSMC_SAFE_CODE);
+            CHECK(shadow_get_u32(out + 4) <= (now - t_fire) / PERIOD_TICKS);
             continue;
         }
+        if (check_rt_frame(out, &report_due))
+            continue;
         CHECK(completed && out[1] == shadow_frame[1]);     /* an answer to this pass's request */
+        if (by_rt) {
+            if (is_lockstep_type(type))                     /* refused: the DAC is the run's */
+                CHECK(out[0] == HEMSMC_MSG_ERROR && out[2] == HEMSMC_ERR_RT_BUSY && out[3] == type);
+            else if (out[0] == HEMSMC_MSG_RT_ACK)
+                CHECK(type == HEMSMC_MSG_RT_START
+                      && (out[2] == HEMSMC_RT_OK) == (rt_accept || (rt_before != RT_IDLE && req_len == 13
+                                                                    && !memcmp(shadow_frame, rt_start_frame, 13))));
+            else if (out[0] == HEMSMC_MSG_RT_REPORT) {
+                CHECK(req_len == 2);
+                CHECK((type == HEMSMC_MSG_RT_STATUS && out[2] == rt_before)
+                      || (type == HEMSMC_MSG_RT_STOP && out[2] == RT_IDLE && out[4] == 1));
+            } else
+                CHECK(out[0] == HEMSMC_MSG_ERROR && out[3] == type
+                      && (out[2] != HEMSMC_ERR_LENGTH || out[4] == HEMSMC_FIELD_LENGTH));
+            continue;
+        }
         if (retry) {
             if (stale_before)
                 CHECK(out[0] == HEMSMC_MSG_ERROR && out[2] == HEMSMC_ERR_SAFE_SINCE);
@@ -270,9 +459,9 @@ static void pass(void)
         last_reply_len = (size_t)n;
         if (out[0] == HEMSMC_MSG_RESPONSE) {
             if (out[2] & HEMSMC_STATUS_COMMITTED)
-                CHECK(is_commit && dac_writes_in_pass == 1 && dac_now == hemsmc_get_u16(out + 3));
+                CHECK(is_commit && dac_writes == 1 && dac_now == shadow_get_u16(out + 3));
             else
-                CHECK(dac_writes_in_pass == 0 || dac_now == HEMSMC_SAFE_CODE);
+                CHECK(dac_writes == 0 || dac_now == HEMSMC_SAFE_CODE);
         }
     }
     /* a SAFE report waits only for room in the transmit queue: any pass that has room sends it */
@@ -280,9 +469,54 @@ static void pass(void)
         CHECK(!safe_report_due);
 }
 
+/* One interrupt of the control timer at the current time. */
+static void tick(void)
+{
+    const uint32_t rows_before = rows_h;
+    tx_len = 0;
+    dac_writes = 0;
+    timer_started = timer_stopped = 0;
+    in_tick = 1;
+    tick_clock_reads = 0;
+    hemsmc_control_tick();
+    in_tick = 0;
+    ticks_done++;
+    CHECK(tx_len == 0 && !timer_started && dac_writes <= 1);
+    TRACE("%llu tick dac %u%s\n", (unsigned long long)now, dac_now, timer_stopped ? " end" : "");
+    if (timer_stopped) {                          /* the run's last period */
+        rt_ended();
+        return;
+    }
+    CHECK(rt_h == RT_RUNNING);
+    /* decimation 1: every period of a run has its row, with the code this tick left */
+    row_code[rows_before % ROW_CODES] = (uint16_t)dac_now;
+    rows_h = rows_before + 1;
+}
+
+/* Time passes; the control timer fires on its grid. A tick that comes while the last one still
+ * runs is pending and fires when it returns (more are merged into it), as a timer interrupt does;
+ * the main loop does not run meanwhile. */
 static void advance(uint64_t ticks)
 {
-    now += ticks;
+    const uint64_t until = now + ticks;
+    while (timer_on && fire_at <= until && ticks_done < MAX_TICKS_PER_INPUT) {
+        uint64_t end;
+        if (fire_at > now)
+            now = fire_at;
+        tick();
+        end = now + tick_cost;
+        if (grid <= now)                          /* the timer's next period after this tick */
+            grid += ((now - grid) / timer_period + 1) * timer_period;
+        if (grid <= end) {                        /* came during the update: pending */
+            fire_at = end;
+            grid += ((end - grid) / timer_period + 1) * timer_period;
+        } else {
+            fire_at = grid;
+        }
+        now = end;
+    }
+    if (until > now)
+        now = until;
 }
 
 /* Idle for `ticks`: passes at most a quarter of safe_timeout apart (and at least one). */
@@ -315,23 +549,36 @@ static void start(uint32_t clock0)
     now = clock0;
     tx_stalled = 0;
     tx_len = 0;
-    hemsmc_rx_init(&shadow);
-    hemsmc_rx_init(&out_rx);
+    shadow_rx_init(&shadow);
+    shadow_rx_init(&out_rx);
     have_last_req = went_safe_since_req = 0;
     armed_h = 0;
     safe_h = 1;
     safe_report_due = 0;
-    dac_writes_in_pass = 0;
-    firmware_init();
+    rt_h = RT_IDLE;
+    rt_started_once = rt_report_due = 0;
+    rows_h = 0;
+    last_row_out = -1;
+    timer_on = 0;
+    tick_cost = 0;
+    ticks_done = 0;
+    dac_writes = 0;
+    fuzz_fw_init();
     CHECK(dac_now == HEMSMC_SAFE_CODE);
 }
 
 static void finish(void)
 {
+    int k;
     tx_stalled = 0;
     idle(SAFE_TICKS * 2 + 2);
+    for (k = 0; k < 64 && rt_report_due; ++k)     /* the rows before it drain */
+        idle(1);
+    CHECK(!rt_report_due);                        /* a run's end report is never lost */
     if (armed_h)
         CHECK(dac_now == HEMSMC_SAFE_CODE && !safe_report_due);
+    if (HEMSMC_RT_LINK_LOSS_SAFE)
+        CHECK(rt_h == RT_IDLE && dac_now == HEMSMC_SAFE_CODE);
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
@@ -351,17 +598,14 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         static uint8_t frame[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
         size_t frame_len = 0, pos = 0;
         while (pos < size) {
-            const uint8_t op = data[pos++] % 5;
+            const uint8_t op = data[pos++] % 7;
             size_t n = pos < size ? data[pos++] : 0;
-            if (n > size - pos)
+            if (n > size - pos && op <= 1)
                 n = size - pos;
             switch (op) {
             case 0:               /* a payload of n bytes, framed with a correct CRC */
-                /* the real-time messages (realtime.c) are outside this harness's model of the
-                 * lockstep link: a run takes the DAC and refuses lockstep messages */
-                if (n >= 2 && n <= HEMSMC_FRAME_MAX
-                    && !(data[pos] >= HEMSMC_MSG_RT_START && data[pos] <= HEMSMC_MSG_RT_STATUS)) {
-                    frame_len = hemsmc_frame_encode(data + pos, n, frame);
+                if (n >= 2 && n <= HEMSMC_FRAME_MAX) {
+                    frame_len = shadow_frame_encode(data + pos, n, frame);
                     feed(frame, frame_len);
                 }
                 pos += n;
@@ -377,8 +621,15 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
                 if (frame_len)
                     feed(frame, frame_len);
                 break;
-            default:              /* the host stops reading, or reads again */
+            case 4:               /* the host stops reading, or reads again */
                 tx_stalled = !tx_stalled;
+                break;
+            case 5:               /* control updates from now on take n/64 control periods */
+                tick_cost = (timer_on ? timer_period : PERIOD_TICKS) * n / 64;
+                break;
+            default:              /* the next control tick comes n/64 periods late */
+                if (timer_on)
+                    fire_at += timer_period * n / 64;
                 break;
             }
         }

@@ -2,11 +2,15 @@
 
     python3 tests/fuzz/make_corpus.py
 
-records what the host sends in a few periods of a HIL session (HELLO, committed UPDATEs) and of a
-native closed-loop run (SIM_START, SIM_PERIOD), for the float and the double core, and writes:
+records what the host sends in a few periods of a HIL session (HELLO, committed UPDATEs), frames the
+SIM messages of a native closed-loop run on the host board (SIM_START, SIM_PERIOD), for the float and
+the double core, and writes:
   corpus/stream_REAL/     the bytes as sent, and variants (a retry, garbage between frames)
   corpus/handlers_REAL/   the same frames as harness scripts (fuzz_firmware.c: op, length, bytes),
                           with a silence longer than link.safe_timeout and a retry after it
+and real-time sessions as the host's stream session frames them (host/protocol.py): a run on the
+target's reference with keep-alives, a streamed run with reference frames, overruns and a late tick,
+a lockstep request during a run and a lockstep retry after one.
 """
 from __future__ import annotations
 
@@ -15,13 +19,12 @@ from pathlib import Path
 
 from hemsmc.codegen import config
 from hemsmc.host import protocol as P
-from hemsmc.host.engines import NativeEngine
 from hemsmc.host.hil import HilEngine
 
 HERE = Path(__file__).resolve().parent
 CONFIG = HERE.parent.parent / "configs" / "sampled_case1.toml"
 CLOCK = b"\x80\x00\x00"            # harness clock start: 2^23 ticks before the wrap
-OP_FRAME, OP_GARBAGE, OP_IDLE, OP_RETRY, OP_STALL = range(5)
+OP_FRAME, OP_GARBAGE, OP_IDLE, OP_RETRY, OP_STALL, OP_COST, OP_LATE = range(7)
 
 
 class Recorder:
@@ -49,27 +52,18 @@ def record_hil(cfg) -> bytes:
     return bytes(sent)
 
 
-def record_native(cfg) -> bytes:
-    """The SIM messages of a native run: NativeEngine on a recording link."""
-    from hemsmc.host import engines
-    sent = bytearray()
-    real_pty = engines.native_pty
-
-    def recording_pty(*args, **kwargs):
-        import contextlib
-
-        @contextlib.contextmanager
-        def wrapped():
-            with real_pty(*args, **kwargs) as (port, proc):
-                yield Recorder(port, sent), proc
-        return wrapped()
-
-    engines.native_pty = recording_pty
-    try:
-        NativeEngine().execute(cfg, "sampled", lambda row: None)
-    finally:
-        engines.native_pty = real_pty
-    return bytes(sent)
+def sim_session(cfg, periods: int = 3) -> list[bytes]:
+    """The SIM messages of a native closed-loop run on the host board: SIM_START (sampled scheme,
+    eps0 = eps_d(0)), then SIM_PERIOD with the reference at each period's start."""
+    import math
+    import struct
+    r, T = cfg.reference, cfg.simulation.control_period * cfg.simulation.h
+    w = 2 * math.pi * r.frequency
+    out = [bytes([P.SIM_START, 1]) + struct.pack("<Bd", 1, r.offset)]
+    for k in range(periods):
+        out.append(bytes([P.SIM_PERIOD, 2 + k]) + struct.pack("<dd", r.offset + r.amplitude * math.sin(w * k * T),
+                                                              r.amplitude * w * math.cos(w * k * T)))
+    return out
 
 
 def payloads(stream: bytes) -> list[bytes]:
@@ -87,6 +81,31 @@ def script(ops: list[tuple[int, bytes | int]]) -> bytes:
 def write(directory: Path, data: bytes) -> None:
     directory.mkdir(parents=True, exist_ok=True)
     (directory / hashlib.sha1(data).hexdigest()[:16]).write_bytes(data)
+
+
+def realtime_sessions(cfg, lockstep: list[bytes]) -> list[list[tuple[int, bytes | int]]]:
+    """Harness scripts of real-time runs (one control period is 1/5 of safe_timeout here)."""
+    R = 4 if cfg.firmware.real == "float" else 8
+    seq = iter(range(1, 256))
+
+    def frame(kind: int, body: bytes = b"") -> tuple[int, bytes]:
+        return OP_FRAME, bytes([kind, next(seq)]) + body
+
+    def ref(first: int, n: int) -> tuple[int, bytes]:
+        return frame(P.RT_REF, P.pack_rt_ref(first, [(3e-4 + 1e-5 * k, 6e-3) for k in range(first, first + n)], R))
+
+    status = frame(P.RT_STATUS)
+    target = [frame(P.RT_START, P.pack_rt_start("target", 12, 0)), (OP_IDLE, 20), status, (OP_IDLE, 20),
+              status, (OP_IDLE, 20), frame(P.RT_STATUS), (OP_IDLE, 20), frame(P.RT_STOP)]
+    stream = [frame(P.RT_START, P.pack_rt_start("stream", 20, 4)), ref(0, 6), (OP_IDLE, 20), ref(6, 4),
+              (OP_COST, 80), (OP_IDLE, 20), ref(10, 6), (OP_LATE, 100), (OP_IDLE, 20), (OP_COST, 0),
+              ref(16, 2), (OP_IDLE, 40), (OP_IDLE, 40), frame(P.RT_STATUS), frame(P.RT_STOP)]
+    during = [(OP_FRAME, lockstep[0]), (OP_FRAME, lockstep[1]), frame(P.RT_START, P.pack_rt_start("target", 0, 0)),
+              (OP_IDLE, 16), (OP_FRAME, lockstep[2]), (OP_STALL, 0), (OP_IDLE, 16), (OP_STALL, 0),
+              frame(P.RT_STOP), (OP_FRAME, lockstep[1]), (OP_FRAME, lockstep[0])]
+    short = [frame(P.RT_START, P.pack_rt_start("target", 3, 0, 1000)), (OP_IDLE, 8), frame(P.RT_STATUS, b"\x00"),
+             (OP_IDLE, 60)]
+    return [target, stream, during, short]
 
 
 def main() -> None:
@@ -109,8 +128,11 @@ def main() -> None:
         flood = bytes(range(1, 256))          # after a commit, garbage for longer than safe_timeout
         write(handlers_dir, script(ops[:2] + [(OP_GARBAGE, flood)] * 4 + ops[2:3]))
         write(stream_dir, CLOCK + b"".join(P.encode_frame(f) for f in frames[:2]) + flood * 4)
+        for ops in realtime_sessions(cfg, frames):
+            write(handlers_dir, script(ops))
+            write(stream_dir, CLOCK + b"".join(P.encode_frame(arg) for op, arg in ops if op == OP_FRAME))
         if real == "double":
-            sim = payloads(record_native(cfg))[:4]
+            sim = sim_session(cfg)
             write(stream_dir, CLOCK + b"".join(P.encode_frame(f) for f in sim))
             write(handlers_dir, script([(OP_FRAME, f) for f in sim]))
 

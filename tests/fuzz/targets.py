@@ -1,9 +1,12 @@
 """The firmware's libFuzzer targets: generate the core, build a harness with clang's sanitizers, run it.
 
-Targets (firmware/main.c with a stubbed board, tests/fuzz/fuzz_firmware.c):
-  stream_m4_float    the byte stream; float core, no plant, 128-byte frames, 25 MHz tick (as on the M4)
+Targets (firmware/main.c and realtime.c with a stubbed board: tests/fuzz/fuzz_main.c, the firmware with
+the fuzzer's coverage; tests/fuzz/fuzz_firmware.c, the harness and its invariants, without):
+  stream_m4_float    the byte stream; float core, no plant, 128-byte frames, 25 MHz tick (as on the M4),
+                     real-time runs end on link loss, underruns drive the safe code
   handlers_m4_float  the handlers past the CRC, same build
-  stream_host_double the byte stream; double core with the plant (SIM messages), 1 MHz tick (host board)
+  stream_host_double the byte stream; double core with the plant (SIM messages), 1 MHz tick (host board),
+                     real-time runs go on after link loss, underruns hold the code
   handlers_host_double
 
     python3 tests/fuzz/targets.py build OUT            build every target into OUT
@@ -51,14 +54,22 @@ TARGETS = {t.name: t for t in [
 # A small core and plant (132 core nodes, 64 plant nodes) and a 10 ms control period (5 per
 # safe_timeout, each held one a model step): the fuzzer explores the firmware's
 # handling of its input, which does not depend on the node counts, at several times the speed.
+# A 16-sample reference ring, so that the fuzzer reaches its overflow. Each real type takes one
+# setting of the real-time mode's compile-time choices.
 FUZZ_OVERRIDES = ["quadrature.n_Fc=8", "quadrature.n_EI=8", "firmware.n_Fc=4", "firmware.accuracy=0.1",
                   "simulation.h=1e-3",
-                  "link.safe_timeout=0.05", "link.timeout=0.02", "link.retries=1"]
+                  "link.safe_timeout=0.05", "link.timeout=0.02", "link.retries=1",
+                  "realtime.buffer=16", "realtime.decimation=1"]
+REALTIME_CHOICES = {"float": ['realtime.link_loss="safe"', 'realtime.underrun="safe"'],
+                    "double": ['realtime.link_loss="finish"', 'realtime.underrun="hold"']}
+# The harness decodes with its own copy of protocol.c, built without coverage under these names
+SHADOW = [f"-Dhemsmc_{f}=shadow_{f}" for f in ("crc32", "frame_encode", "rx_init", "rx_byte", "put_u16",
+                                                "put_u32", "get_u16", "get_u32")]
 
 
 def load_config(real: str):
     from hemsmc.codegen import config
-    return config.load(CONFIG, [f"firmware.real={real}", *FUZZ_OVERRIDES])
+    return config.load(CONFIG, [f"firmware.real={real}", *FUZZ_OVERRIDES, *REALTIME_CHOICES[real]])
 
 
 def generate(real: str, out: Path) -> Path:
@@ -71,15 +82,18 @@ def generate(real: str, out: Path) -> Path:
 
 
 def build_commands(t: Target, gen_dir: Path, out: Path, main_dir: Path | None = None,
-                   core_from: Path | None = None) -> list[list[str]]:
-    """The generated core (and plant) is compiled with the sanitizers but without coverage: the
-    fuzzer explores the firmware's handling of its input, and the core's inner loops would only
-    slow it down; main.c, protocol.c, realtime.c and the harness get both. main_dir: another main.c to build
-    (the tests' mutants); core_from: a build directory whose core objects to link instead."""
+                   core_from: Path | None = None) -> tuple[list[list[str]], list[str]]:
+    """(compile commands, link command). The generated core (and plant) is compiled with the
+    sanitizers but without coverage: the fuzzer explores the firmware's handling of its input, and
+    the core's inner loops would only slow it down; the harness and its shadow protocol.c neither
+    (its own checks are not what the fuzzer should follow); main.c (fuzz_main.c), protocol.c and
+    realtime.c get both. main_dir: another main.c to build (the tests' mutants); core_from: a build
+    directory whose core objects to link instead."""
     from hemsmc.firmware import FIRMWARE_DIR
     from hemsmc.host.build import frame_max
-    common = ["clang", "-std=c99", "-g", "-O1", *([f"-I{main_dir}"] if main_dir else []), f"-I{gen_dir}",
-              f"-I{FIRMWARE_DIR}"]
+    common = ["clang", "-std=c99", "-g", "-O2", *([f"-I{main_dir}"] if main_dir else []), f"-I{gen_dir}",
+              f"-I{FIRMWARE_DIR}", f"-I{HERE}"]
+    plain = ["-fsanitize=address,undefined", "-fno-sanitize-recover=undefined"]
     defs = ["-DHEMSMC_NO_MAIN", f"-DFUZZ_HANDLERS={int(t.handlers)}", f"-DFUZZ_TICK_HZ={t.tick_hz}u"]
     core = [gen_dir / "hemsmc_core.c"]
     if t.plant:
@@ -89,20 +103,22 @@ def build_commands(t: Target, gen_dir: Path, out: Path, main_dir: Path | None = 
     for src in core:
         obj = (core_from or out) / f"{t.name}_{src.stem}.o"
         objects.append(str(obj))
-        if core_from:
-            continue
-        cmds.append([*common, "-O2", "-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
-                     *defs, "-c", str(src), "-o", str(obj)])
-    cmds.append([*common, *SANITIZERS, *defs, str(FIRMWARE_DIR / "protocol.c"), str(FIRMWARE_DIR / "realtime.c"),
-                 str(HERE / "fuzz_firmware.c"),
-                 *objects, "-lm", "-o", str(out / t.name)])
-    return cmds
+        if not core_from:
+            cmds.append([*common, *plain, *defs, "-c", str(src), "-o", str(obj)])
+    for src, stem in ((FIRMWARE_DIR / "protocol.c", "shadow_protocol"), (HERE / "fuzz_firmware.c", "harness")):
+        obj = out / f"{t.name}_{stem}.o"
+        objects.append(str(obj))
+        cmds.append([*common, *plain, *SHADOW, *defs, "-c", str(src), "-o", str(obj)])
+    link = [*common, *SANITIZERS, *defs, str(HERE / "fuzz_main.c"), str(FIRMWARE_DIR / "protocol.c"),
+            str(FIRMWARE_DIR / "realtime.c"), *objects, "-lm", "-o", str(out / t.name)]
+    return cmds, link
 
 
 def build(t: Target, out: Path, main_dir: Path | None = None, core_from: Path | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     gen_dir = generate(t.real, core_from or out)
-    for cmd in build_commands(t, gen_dir, out, main_dir, core_from):
+    cmds, link = build_commands(t, gen_dir, out, main_dir, core_from)
+    for cmd in [*cmds, link]:
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"building {t.name} failed ({' '.join(cmd)}):\n{proc.stderr}")
@@ -123,12 +139,12 @@ def run(t: Target, exe: Path, work: Path, options: list[str], timeout: float | N
 
 
 def coverage(t: Target, out: Path, corpus: Path) -> str:
-    """Line and branch coverage of firmware/main.c and protocol.c by the inputs of `corpus`
+    """Line and branch coverage of firmware/main.c, realtime.c and protocol.c by the inputs of `corpus`
     (llvm-cov over a build with clang's source-based coverage)."""
     from hemsmc.firmware import FIRMWARE_DIR
     work = out / f"cov_{t.name}"
     work.mkdir(parents=True, exist_ok=True)
-    *core, harness = build_commands(t, generate(t.real, out), work)
+    core, harness = build_commands(t, generate(t.real, out), work)
     def plain(cmd):                   # coverage without the sanitizers
         return [x for x in cmd if not x.startswith(("-fsanitize", "-fno-sanitize"))]
 
@@ -141,7 +157,8 @@ def coverage(t: Target, out: Path, corpus: Path) -> str:
                    check=True, capture_output=True)
     subprocess.run(["llvm-profdata", "merge", "-o", str(work / "cov.profdata"), str(raw)], check=True)
     return subprocess.run(["llvm-cov", "report", str(work / t.name), f"-instr-profile={work / 'cov.profdata'}",
-                           str(FIRMWARE_DIR / "main.c"), str(FIRMWARE_DIR / "protocol.c")],
+                           str(FIRMWARE_DIR / "main.c"), str(FIRMWARE_DIR / "realtime.c"),
+                           str(FIRMWARE_DIR / "protocol.c")],
                           check=True, capture_output=True, text=True).stdout
 
 

@@ -1,0 +1,25 @@
+/* link.h: the frame link of main.c that the real-time mode (realtime.c) sends through.
+ *
+ * One transmit path for every frame the firmware sends: a whole frame goes into the board's
+ * transmit queue or none of it (counted), so the UART never makes the firmware wait and the host
+ * never sees half a frame. Reals travel in the core's hemsmc_real, little-endian. */
+#ifndef HEMSMC_LINK_H
+#define HEMSMC_LINK_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "hemsmc_core.h"
+
+/* Queue the n wire bytes of one frame, or nothing when the queue has less room; 1 when queued. */
+int hemsmc_link_transmit(const uint8_t *wire, size_t n);
+/* Frames not queued since boot (the real-time report carries those of its run). */
+uint32_t hemsmc_link_tx_dropped(void);
+
+void hemsmc_put_real(uint8_t *p, hemsmc_real v);
+hemsmc_real hemsmc_get_real(const uint8_t *p);
+
+/* time * hz as ticks without overflow (amount in units of 1/per_second s); saturates at 2^32 - 1 */
+uint32_t hemsmc_ticks_of(uint64_t amount, uint64_t per_second, uint32_t hz);
+
+#endif
