@@ -155,8 +155,14 @@ def test_the_retry_cache_knows_a_request_by_its_content(firmware):
     (P.SIM_START, struct.pack("<B", 1), (ERR_LENGTH, P.SIM_START, FIELD_LENGTH, 9)),
     (P.SIM_PERIOD, struct.pack("<dd", 3e-4, 0.0), (ERR_ORDER, P.SIM_PERIOD, FIELD_NONE, FIELD_NONE)),
     (0x42, b"", (ERR_UNKNOWN, 0x42, FIELD_NONE, FIELD_NONE)),
+    (P.RT_START, P.pack_rt_start("target", 10, 0)[:-1], (ERR_LENGTH, P.RT_START, FIELD_LENGTH, 11)),
+    (P.RT_REF, b"\x00" * 4, (ERR_LENGTH, P.RT_REF, FIELD_LENGTH, 5)),
+    (P.RT_REF, struct.pack("<IB", 0, 2) + b"\x00" * 8, (ERR_LENGTH, P.RT_REF, FIELD_LENGTH, 5 + 2 * 2 * 4)),
+    (P.RT_STOP, b"\x00", (ERR_LENGTH, P.RT_STOP, FIELD_LENGTH, 0)),
+    (P.RT_STATUS, b"\x00\x00", (ERR_LENGTH, P.RT_STATUS, FIELD_LENGTH, 0)),
 ], ids=["hello-empty", "hello-long", "update-short", "update-long", "update-flags", "update-range",
-        "sim-scheme", "sim-nan", "sim-1e308", "sim-short", "sim-order", "unknown"])
+        "sim-scheme", "sim-nan", "sim-1e308", "sim-short", "sim-order", "unknown", "rt-start-short",
+        "rt-ref-short", "rt-ref-count", "rt-stop-body", "rt-status-body"])
 def test_every_message_has_an_exact_length_and_checked_fields(firmware, msg_type, body, expected):
     with RawTarget(firmware) as tg:
         assert error_of(tg.request(msg_type, 3, body)) == expected
@@ -164,6 +170,42 @@ def test_every_message_has_an_exact_length_and_checked_fields(firmware, msg_type
         assert tg.hello(4)[0] == P.HELLO_ACK
         assert tg.request(P.SIM_START, 5, struct.pack("<Bd", 1, 3e-4))[0] == P.SIM_ACK
         assert tg.request(P.SIM_PERIOD, 6, struct.pack("<dd", 3e-4, 0.0))[0] == P.SIM_ROWS
+
+
+def test_a_real_time_run_takes_the_dac_from_the_lockstep_session(firmware):
+    """A committed lockstep update, then a real-time run longer than safe_timeout: after the run the
+    lockstep watchdog does not fire (nothing is armed: the run left the safe code), and a retry of
+    the update answered before the run is refused, as after the safe state."""
+    with RawTarget(firmware) as tg:
+        tg.hello()
+        body = update_body(1e-4, 3e-4, 0.0, True)
+        first = tg.request(P.UPDATE, 5, body)
+        assert response(first)["committed"]
+        periods = int(2 * SAFE_S * 1000)                 # 1 ms periods: twice safe_timeout
+        ack = P.parse_rt_ack(tg.request(P.RT_START, 6, P.pack_rt_start("target", periods, 0))[2:])
+        assert ack["status"] == 0
+        # the run's own end report, unasked, and its state: idle, safe, on the safe code
+        _, end = tg.wait_for(lambda f: f[0] == P.RT_REPORT and f[1] == 0, timeout=periods / 1000 + 5.0)
+        report = P.parse_rt_report(end[2:])
+        assert (report["state"], report["reason"], report["safe"]) == (0, 1, True)
+        tg.pump(SAFE_S + MARGIN_S)
+        assert not [f for _, f in tg.frames if f[0] in (P.SAFE, P.SAFE_HELD)]
+        assert error_of(tg.request(P.UPDATE, 5, body))[:2] == (ERR_SAFE_SINCE, P.UPDATE)
+        assert response(tg.request(P.UPDATE, 7, body))["committed"]    # a new request is served
+        tg.report(P.SAFE, timeout=SAFE_S + 1.0)                         # and arms the watchdog again
+
+
+def test_an_rt_start_retry_is_known_by_its_content(firmware):
+    """While a run is on, the RT_START that began it (same seq, same body) is acknowledged again;
+    another start with that seq is refused (busy), and nothing about the run changes."""
+    with RawTarget(firmware) as tg:
+        start = P.pack_rt_start("target", 0, 0)
+        assert P.parse_rt_ack(tg.request(P.RT_START, 9, start)[2:])["status"] == 0
+        assert P.parse_rt_ack(tg.request(P.RT_START, 9, start)[2:])["status"] == 0
+        other = P.pack_rt_start("target", 50, 0)
+        assert P.parse_rt_ack(tg.request(P.RT_START, 9, other)[2:])["status"] == 1
+        stopped = P.parse_rt_report(tg.request(P.RT_STOP, 10)[2:])
+        assert stopped["periods_wanted"] == 0 and stopped["reason"] == 2 and stopped["safe"]
 
 
 def test_a_host_that_stops_reading_neither_stalls_nor_silences_the_firmware(firmware, cfg):
