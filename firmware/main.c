@@ -13,7 +13,10 @@
  * Retries: the reply to the last request is kept with that request; the same request again (the
  * same bytes: type, seq, body) is answered from it without doing anything. A retry of a
  * request answered before the safe state or a real-time run is refused (ERROR SAFE_SINCE): its
- * answer no longer says what the DAC holds. HELLO starts a session: core, law, retry cache, safe state as after a boot. */
+ * answer no longer says what the DAC holds. HELLO starts a session: core, law, retry cache, safe
+ * state as after a boot. A real-time run (realtime.c) takes the DAC from the lockstep session: its
+ * watchdog stops until the next committed update, and the run leaves the safe code. Every frame
+ * goes out through one path (link.h): whole or not at all, never waiting for the UART. */
 #include <math.h>
 #include <string.h>
 
@@ -37,7 +40,7 @@ static hemsmc_rx rx;
 static uint8_t request[HEMSMC_FRAME_MAX];
 static uint8_t reply[HEMSMC_FRAME_MAX];
 static uint8_t wire[HEMSMC_WIRE_MAX(HEMSMC_FRAME_MAX)];
-static size_t wire_len;               /* the last reply, kept to answer a retried request */
+static hemsmc_link_out answer = {reply, wire, 0};   /* the last reply, kept to answer a retry */
 
 /* The retry cache: the last request, recognised by its whole content (type, seq and body) */
 #define CACHE_EMPTY 0
@@ -101,30 +104,31 @@ uint32_t hemsmc_ticks_of(uint64_t amount, uint64_t per_second, uint32_t hz)
     return t > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)t;
 }
 
-static void send(uint8_t type, uint8_t seq, size_t body_len)
+int hemsmc_link_send(hemsmc_link_out *out, uint8_t type, uint8_t seq, size_t body_len)
 {
-    reply[0] = type;
-    reply[1] = seq;
-    wire_len = hemsmc_frame_encode(reply, body_len + 2, wire);
-    hemsmc_link_transmit(wire, wire_len);
+    out->payload[0] = type;
+    out->payload[1] = seq;
+    out->wire_len = hemsmc_frame_encode(out->payload, body_len + 2, out->wire);
+    return hemsmc_link_transmit(out->wire, out->wire_len);
 }
 
-/* field: byte offset in the request's body of the field at fault; HEMSMC_FIELD_LENGTH for a body
- * of the wrong length (then `expected` is the length it must have), HEMSMC_FIELD_NONE otherwise */
-static void send_error(uint8_t seq, uint8_t error, uint8_t type, uint8_t field, uint8_t expected)
+void hemsmc_link_error(hemsmc_link_out *out, uint8_t seq, uint8_t error, uint8_t type, uint8_t field,
+                       uint8_t expected)
 {
-    reply[2] = error;
-    reply[3] = type;
-    reply[4] = field;
-    reply[5] = expected;
-    send(HEMSMC_MSG_ERROR, seq, 4);
+    uint8_t *p = out->payload + 2;
+    p[0] = error;
+    p[1] = type;
+    p[2] = field;
+    p[3] = expected;
+    (void)hemsmc_link_send(out, HEMSMC_MSG_ERROR, seq, 4);
 }
 
-static int length_ok(uint8_t seq, uint8_t type, size_t len, size_t want)
+int hemsmc_link_length_ok(hemsmc_link_out *out, uint8_t seq, uint8_t type, size_t len, size_t want)
 {
     if (len == want)
         return 1;
-    send_error(seq, HEMSMC_ERR_LENGTH, type, HEMSMC_FIELD_LENGTH, (uint8_t)want);
+    hemsmc_link_error(out, seq, HEMSMC_ERR_LENGTH, type, HEMSMC_FIELD_LENGTH,
+                      (uint8_t)(want > 255 ? 255 : want));
     return 0;
 }
 
@@ -132,22 +136,18 @@ static int length_ok(uint8_t seq, uint8_t type, size_t len, size_t want)
  * that does not fit the transmit queue stays pending and is sent on a later pass. */
 static void send_reports(void)
 {
-    static uint8_t report_wire[HEMSMC_WIRE_MAX(8)];
-    uint8_t msg[8];
+    static uint8_t msg[8], report_wire[HEMSMC_WIRE_MAX(8)];
+    static hemsmc_link_out report = {msg, report_wire, 0};
     if (safe_report_pending) {
-        msg[0] = HEMSMC_MSG_SAFE;
-        msg[1] = 0;
         msg[2] = HEMSMC_SAFE_SILENCE;
         hemsmc_put_u32(msg + 3, rx.frames_bad);
-        if (hemsmc_link_transmit(report_wire, hemsmc_frame_encode(msg, 7, report_wire)))
+        if (hemsmc_link_send(&report, HEMSMC_MSG_SAFE, 0, 5))
             safe_report_pending = 0;
     }
     if (held_report_pending && !safe_report_pending) {
-        msg[0] = HEMSMC_MSG_SAFE_HELD;
-        msg[1] = 0;
         hemsmc_put_u16(msg + 2, held_code);
         hemsmc_put_u32(msg + 4, held_periods);
-        if (hemsmc_link_transmit(report_wire, hemsmc_frame_encode(msg, 8, report_wire)))
+        if (hemsmc_link_send(&report, HEMSMC_MSG_SAFE_HELD, 0, 6))
             held_report_pending = 0;
     }
 }
@@ -195,7 +195,7 @@ static void hello(uint8_t seq, const uint8_t *body, size_t len)
 {
     static const uint8_t id[8] = HEMSMC_CONFIG_ID;
     uint8_t *p = reply + 2;
-    if (!length_ok(seq, HEMSMC_MSG_HELLO, len, 4))
+    if (!hemsmc_link_length_ok(&answer, seq, HEMSMC_MSG_HELLO, len, 4))
         return;
     reset_session();
     hemsmc_put_u16(p, HEMSMC_PROTOCOL_VERSION);
@@ -213,7 +213,7 @@ static void hello(uint8_t seq, const uint8_t *body, size_t len)
     p[21] = 0;
 #endif
     memcpy(p + 22, body, 4);          /* the host's session id, echoed */
-    send(HEMSMC_MSG_HELLO_ACK, seq, 26);
+    (void)hemsmc_link_send(&answer, HEMSMC_MSG_HELLO_ACK, seq, 26);
 }
 
 static void update(uint8_t seq, const uint8_t *body, size_t len)
@@ -223,10 +223,10 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
     hemsmc_output out;
     uint32_t t0, t1;
     int commit;
-    if (!length_ok(seq, HEMSMC_MSG_UPDATE, len, 1 + 3 * R))
+    if (!hemsmc_link_length_ok(&answer, seq, HEMSMC_MSG_UPDATE, len, 1 + 3 * R))
         return;
     if (body[0] & ~HEMSMC_UPDATE_COMMIT) {
-        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_UPDATE, 0, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_UPDATE, 0, HEMSMC_FIELD_NONE);
         return;
     }
     commit = body[0] & HEMSMC_UPDATE_COMMIT;
@@ -235,7 +235,8 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
     in.eps_ref_dot = hemsmc_get_real(body + 1 + 2 * R);
     t0 = hemsmc_hal_ticks();
     if (hemsmc_update(&ws, &in, commit, &out) != HEMSMC_OK) {
-        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_UPDATE, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_UPDATE,
+                          HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     t1 = hemsmc_hal_ticks();
@@ -245,7 +246,7 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
         armed = 1;
         silence = 0;                  /* only an accepted committed update feeds the watchdog */
     }
-    send(HEMSMC_MSG_RESPONSE, seq,
+    (void)hemsmc_link_send(&answer, HEMSMC_MSG_RESPONSE, seq,
          put_output(reply + 2, commit ? HEMSMC_STATUS_COMMITTED : 0, &out, t1 - t0));
 }
 
@@ -253,20 +254,20 @@ static void update(uint8_t seq, const uint8_t *body, size_t len)
 static void sim_start(uint8_t seq, const uint8_t *body, size_t len)
 {
     double eps0;
-    if (!length_ok(seq, HEMSMC_MSG_SIM_START, len, 9))
+    if (!hemsmc_link_length_ok(&answer, seq, HEMSMC_MSG_SIM_START, len, 9))
         return;
     if (body[0] > HEMSMC_SCHEME_SAMPLED) {
-        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 0, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 0, HEMSMC_FIELD_NONE);
         return;
     }
     memcpy(&eps0, body + 1, 8);
     if (!isfinite(eps0) || fabs(eps0) > HEMSMC_INPUT_STRAIN_MAX) {
-        send_error(seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 1, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_FIELD, HEMSMC_MSG_SIM_START, 1, HEMSMC_FIELD_NONE);
         return;
     }
     hemsmc_sim_init(&sim, body[0], eps0);
     sim_started = 1;
-    send(HEMSMC_MSG_SIM_ACK, seq, 0);
+    (void)hemsmc_link_send(&answer, HEMSMC_MSG_SIM_ACK, seq, 0);
 }
 
 static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
@@ -276,17 +277,19 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
     size_t n;
     int k;
     uint32_t t0;
-    if (!length_ok(seq, HEMSMC_MSG_SIM_PERIOD, len, 16))
+    if (!hemsmc_link_length_ok(&answer, seq, HEMSMC_MSG_SIM_PERIOD, len, 16))
         return;
     if (!sim_started) {
-        send_error(seq, HEMSMC_ERR_ORDER, HEMSMC_MSG_SIM_PERIOD, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_ORDER, HEMSMC_MSG_SIM_PERIOD,
+                          HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     memcpy(&ref, body, 8);
     memcpy(&ref_dot, body + 8, 8);
     t0 = hemsmc_hal_ticks();
     if (hemsmc_sim_period(&sim, ref, ref_dot, &res) != HEMSMC_OK) {
-        send_error(seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_SIM_PERIOD, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_REJECTED, HEMSMC_MSG_SIM_PERIOD,
+                          HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     n = 2 + put_output(reply + 2, 0, &res.out, hemsmc_hal_ticks() - t0);
@@ -299,7 +302,7 @@ static void sim_period(uint8_t seq, const uint8_t *body, size_t len)
         memcpy(reply + n, &res.eps[k], 8);
         memcpy(reply + n + 8, &res.eps_mat[k], 8);
     }
-    send(HEMSMC_MSG_SIM_ROWS, seq, n - 2);
+    (void)hemsmc_link_send(&answer, HEMSMC_MSG_SIM_ROWS, seq, n - 2);
 }
 #endif
 
@@ -333,9 +336,10 @@ static void handle(const uint8_t *payload, size_t len)
     }
     if (cache_state != CACHE_EMPTY && len == cache_len && !memcmp(payload, cache_request, len)) {
         if (cache_state == CACHE_REPLY)
-            hemsmc_link_transmit(wire, wire_len);   /* a retry: answer again, do not redo */
+            hemsmc_link_transmit(answer.wire, answer.wire_len);   /* a retry: answer again, do not redo */
         else
-            send_error(seq, HEMSMC_ERR_SAFE_SINCE, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+            hemsmc_link_error(&answer, seq, HEMSMC_ERR_SAFE_SINCE, type,
+                              HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         return;
     }
     switch (type) {
@@ -353,11 +357,13 @@ static void handle(const uint8_t *payload, size_t len)
         else
             sim_period(seq, payload + 2, len - 2);
 #else
-        send_error(seq, HEMSMC_ERR_UNSUPPORTED, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_UNSUPPORTED, type,
+                          HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
 #endif
         break;
     default:
-        send_error(seq, HEMSMC_ERR_UNKNOWN_TYPE, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&answer, seq, HEMSMC_ERR_UNKNOWN_TYPE, type,
+                          HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         break;
     }
     cache_state = CACHE_REPLY;

@@ -91,33 +91,7 @@ static uint32_t tx_dropped_at_start;   /* the link's count when the run started 
 
 static uint8_t out[HEMSMC_WIRE_MAX(REPORT_BODY + 2)];
 static uint8_t msg[REPORT_BODY + 2];
-
-/* a whole frame or none, never waiting (main.c's transmit path) */
-static int send_frame(uint8_t type, uint8_t seq, size_t body_len)
-{
-    msg[0] = type;
-    msg[1] = seq;
-    return hemsmc_link_transmit(out, hemsmc_frame_encode(msg, body_len + 2, out));
-}
-
-/* the ERROR body of main.c: error, type of the request, field, expected length */
-static void send_error(uint8_t seq, uint8_t error, uint8_t type, uint8_t field, uint8_t expected)
-{
-    msg[2] = error;
-    msg[3] = type;
-    msg[4] = field;
-    msg[5] = expected;
-    send_frame(HEMSMC_MSG_ERROR, seq, 4);
-}
-
-/* 1 when the body has the length it must have, else an ERROR that says which */
-static int length_ok(uint8_t seq, uint8_t type, size_t len, size_t want)
-{
-    if (len == want)
-        return 1;
-    send_error(seq, HEMSMC_ERR_LENGTH, type, HEMSMC_FIELD_LENGTH, (uint8_t)(want > 255 ? 255 : want));
-    return 0;
-}
+static hemsmc_link_out tx = {msg, out, 0};   /* answers and reports (main.c's transmit path) */
 
 /* Rings, tick state and counters of a new run (all zero after a boot). */
 static void reset_run(void)
@@ -356,14 +330,14 @@ static void ack(uint8_t seq, uint8_t status)
     hemsmc_put_u16(p + 4, (uint16_t)HEMSMC_RT_DECIMATION);
     hemsmc_put_u32(p + 6, rate_hz);
     hemsmc_put_u32(p + 10, hemsmc_hal_tick_hz());
-    send_frame(HEMSMC_MSG_RT_ACK, seq, 14);
+    hemsmc_link_send(&tx, HEMSMC_MSG_RT_ACK, seq, 14);
 }
 
 /* 1 when a run began */
 static int start(uint8_t seq, const uint8_t *body, size_t len)
 {
     uint32_t period_us;
-    if (!length_ok(seq, HEMSMC_MSG_RT_START, len, 11))
+    if (!hemsmc_link_length_ok(&tx, seq, HEMSMC_MSG_RT_START, len, 11))
         return 0;
     if (state != HEMSMC_RT_IDLE) {
         /* a retry (the same seq and body) is answered again, any other start is refused */
@@ -396,7 +370,7 @@ static int start(uint8_t seq, const uint8_t *body, size_t len)
 static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
 {
     uint32_t first, i, n;
-    if (!length_ok(seq, HEMSMC_MSG_RT_REF, len, len < 5 ? 5 : 5 + (size_t)body[4] * 2 * RS))
+    if (!hemsmc_link_length_ok(&tx, seq, HEMSMC_MSG_RT_REF, len, len < 5 ? 5 : 5 + (size_t)body[4] * 2 * RS))
         return;
     first = hemsmc_get_u32(body);
     n = body[4];
@@ -439,7 +413,7 @@ static int report(uint8_t seq)
     hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
     hemsmc_put_u32(p + 71, periods_wanted);
     hemsmc_put_u32(p + 75, n_late_ticks);
-    return send_frame(HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
+    return hemsmc_link_send(&tx, HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
 }
 
 int hemsmc_rt_handle(const uint8_t *payload, size_t len)
@@ -455,7 +429,7 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
         ref_frame(seq, body, len - 2);
         break;
     case HEMSMC_MSG_RT_STOP:
-        if (!length_ok(seq, type, len - 2, 0))
+        if (!hemsmc_link_length_ok(&tx, seq, type, len - 2, 0))
             break;
         if (state != HEMSMC_RT_IDLE)
             finish(HEMSMC_RT_END_STOP);
@@ -463,7 +437,7 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
         (void)report(seq);
         break;
     case HEMSMC_MSG_RT_STATUS:
-        if (length_ok(seq, type, len - 2, 0))
+        if (hemsmc_link_length_ok(&tx, seq, type, len - 2, 0))
             (void)report(seq);
         break;
     case HEMSMC_MSG_HELLO:            /* a new session would reset the core under the running loop */
@@ -473,7 +447,7 @@ int hemsmc_rt_handle(const uint8_t *payload, size_t len)
         if (state == HEMSMC_RT_IDLE)
             return 0;
         /* the DAC is the real-time loop's */
-        send_error(seq, HEMSMC_ERR_RT_BUSY, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
+        hemsmc_link_error(&tx, seq, HEMSMC_ERR_RT_BUSY, type, HEMSMC_FIELD_NONE, HEMSMC_FIELD_NONE);
         break;
     default:
         return 0;
@@ -488,7 +462,6 @@ static void send_rows(void)
     while (rows_tail != rows_head && hemsmc_hal_uart_tx_free() >= HEMSMC_WIRE_MAX(ROW_BODY + 2) + TX_RESERVE) {
         const rt_row *r = &rows[rows_tail % TELEMETRY_ROWS];
         uint8_t *p = msg + 2;
-        size_t n;
         hemsmc_put_u32(p, r->row);
         hemsmc_put_u32(p + 4, r->period);
         p[8] = r->flags;
@@ -500,10 +473,7 @@ static void send_rows(void)
         hemsmc_put_real(p + 17 + 2 * RS, r->u);
         hemsmc_put_real(p + 17 + 3 * RS, r->s);
         hemsmc_put_real(p + 17 + 4 * RS, r->truth);
-        msg[0] = HEMSMC_MSG_RT_ROW;
-        msg[1] = 0;
-        n = hemsmc_frame_encode(msg, ROW_BODY + 2, out);
-        hemsmc_hal_uart_write(out, n);
+        (void)hemsmc_link_send(&tx, HEMSMC_MSG_RT_ROW, 0, ROW_BODY);   /* room is there */
         rows_tail = rows_tail + 1;
     }
 }
