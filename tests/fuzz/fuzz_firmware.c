@@ -47,7 +47,8 @@
 #ifndef FUZZ_TICK_HZ
 #define FUZZ_TICK_HZ 1000000u
 #endif
-#define MAX_TICKS_PER_INPUT 256u      /* control ticks one input may cause (keeps every input short) */
+#define MAX_TICKS_PER_INPUT 96u       /* control ticks one input may cause: more than the 64 telemetry rows a
+                                         * stalled link can queue, few enough to keep every input short */
 
 #define CHECK(cond)                                                                                \
     do {                                                                                           \
