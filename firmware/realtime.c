@@ -1,9 +1,16 @@
 /* realtime.c: the real-time mode (see realtime.h).
  *
  * Concurrency: hemsmc_control_tick runs in the control-timer interrupt (a signal on the host
- * board), everything else in the main loop, which the tick preempts and never the reverse. Each
- * ring has one producer and one consumer, each index written by one side only: the reference ring
- * is filled by the main loop and emptied by the tick, the telemetry ring the other way round.
+ * board), everything else in the main loop, which the tick preempts and never the reverse. The
+ * telemetry ring has one producer (the tick) and one consumer (the main loop), each index written by
+ * one side only. The reference window is indexed by period: the sample of period p lives in slot
+ * p mod buffer, tagged with p, and is accepted while next_k <= p < next_k + buffer (next_k, the next
+ * period the tick takes, is written by the tick only); the main loop writes a slot's values before
+ * its tag, the tick only reads slots. So a sample sent twice (a duplicated frame, or one the host
+ * sends again because the telemetry showed it missing) lands in its own slot and changes nothing, a
+ * sample resent after a lost frame fills its gap in time, and one for a period already gone is
+ * counted late. `filled` (main loop) is the first period from next_k without its sample: the
+ * buffer level of rows and reports is filled - next_k, the host's cue to send a lost sample again.
  *
  * Timing: the tick is one period of the board's timer, whose hardware keeps the period (no drift
  * by construction). Period k starts at t0 + k P, t0 the earliest-entered tick's grid point (so the
@@ -62,9 +69,11 @@ typedef struct {
     hemsmc_real eps, ref, u, s, truth;
 } rt_row;
 
-/* reference ring: head written by the main loop, tail by the tick (free-running counts) */
+#define NO_PERIOD 0xFFFFFFFFu   /* an empty slot (a run has fewer periods: k < periods_wanted) */
+/* reference window: slot p % buffer holds period p's sample when its tag says p (module comment) */
 static ref_sample ring[HEMSMC_RT_BUFFER];
-static volatile uint32_t ring_head, ring_tail;
+static volatile uint32_t next_k;   /* tick: the next period it takes a sample for */
+static volatile uint32_t filled;   /* main loop: the first period >= next_k without its sample */
 /* telemetry ring: head written by the tick, tail by the main loop */
 static rt_row rows[TELEMETRY_ROWS];
 static volatile uint32_t rows_head, rows_tail;
@@ -97,7 +106,12 @@ static hemsmc_link_out tx = {msg, out, 0};   /* answers and reports (main.c's tr
 static void reset_run(void)
 {
     hemsmc_init(&ws);
-    ring_head = ring_tail = 0;
+    {
+        uint32_t i;
+        for (i = 0; i < HEMSMC_RT_BUFFER; ++i)
+            ring[i].period = NO_PERIOD;
+    }
+    next_k = filled = 0;
     rows_head = rows_tail = 0;
     started = skip = have_pending = 0;
     phase = 0;
@@ -184,19 +198,22 @@ static int reference(uint32_t period, hemsmc_real *ref, hemsmc_real *ref_dot)
             * COS_REAL((hemsmc_real)6.28318530717958647692 * phase);
         return 1;
     }
-    while (ring_head != ring_tail) {
-        const ref_sample *r = &ring[ring_tail % HEMSMC_RT_BUFFER];
-        if (r->period > period)
-            return 0;                    /* the host is ahead of a gap: this period has none */
-        ring_tail = ring_tail + 1;
-        if (r->period == period) {
-            *ref = r->ref;
-            *ref_dot = r->ref_dot;
-            return 1;
-        }
-        n_late++;                        /* a sample for a period already gone */
+    {
+        const volatile ref_sample *r = &ring[period % HEMSMC_RT_BUFFER];
+        next_k = period + 1;             /* this period's slot is spent, whatever it held */
+        if (r->period != period)
+            return 0;                    /* no sample for this period: an underrun */
+        *ref = r->ref;
+        *ref_dot = r->ref_dot;
+        return 1;
     }
-    return 0;
+}
+
+/* the samples there are ahead of the period the tick takes next */
+static uint32_t ref_level(void)
+{
+    const uint32_t nk = next_k, f = filled;
+    return f > nk ? f - nk : 0;
 }
 
 void hemsmc_control_tick(void)
@@ -309,7 +326,7 @@ void hemsmc_control_tick(void)
         pending.period = k;
         pending.ticks = t1 - t;
         pending.code = code;
-        pending.level = (uint16_t)(ring_head - ring_tail);
+        pending.level = (uint16_t)ref_level();
         pending.flags = flags;
         pending.eps = eps;
         pending.ref = ref;
@@ -375,17 +392,31 @@ static void ref_frame(uint8_t seq, const uint8_t *body, size_t len)
     first = hemsmc_get_u32(body);
     n = body[4];
     for (i = 0; i < n; ++i) {
-        const uint32_t head = ring_head;
-        ref_sample *r;
-        if (head - ring_tail >= HEMSMC_RT_BUFFER) {
-            n_overflow += n - i;      /* the host sent more than its credit */
-            return;
+        const uint32_t p = first + i, nk = next_k;   /* next_k only grows (the tick's) */
+        volatile ref_sample *r = &ring[p % HEMSMC_RT_BUFFER];
+        if (p < nk || first + i < first) {
+            n_late++;                 /* a sample for a period already gone */
+            continue;
         }
-        r = &ring[head % HEMSMC_RT_BUFFER];
-        r->period = first + i;
+        if (p - nk >= HEMSMC_RT_BUFFER || p == NO_PERIOD) {
+            n_overflow++;             /* beyond the host's credit: its slot still holds a period to come */
+            continue;
+        }
+        if (r->period == p)
+            continue;                 /* sent twice: already there */
+        r->period = NO_PERIOD;        /* values first, then the tag: the tick sees all or nothing */
         r->ref = hemsmc_get_real(body + 5 + i * 2 * RS);
         r->ref_dot = hemsmc_get_real(body + 5 + i * 2 * RS + RS);
-        ring_head = head + 1;
+        r->period = p;
+    }
+    {
+        const uint32_t nk = next_k;
+        uint32_t f = filled;
+        if (f < nk)
+            f = nk;                   /* periods passed without their sample (underruns) */
+        while (f - nk < HEMSMC_RT_BUFFER && ring[f % HEMSMC_RT_BUFFER].period == f)
+            f++;
+        filled = f;
     }
 }
 
@@ -410,7 +441,7 @@ static int report(uint8_t seq)
     hemsmc_put_u16(p + 3, code);
     for (i = 0; i < 16; ++i)
         hemsmc_put_u32(p + 5 + 4 * i, v[i]);
-    hemsmc_put_u16(p + 69, (uint16_t)(ring_head - ring_tail));
+    hemsmc_put_u16(p + 69, (uint16_t)ref_level());
     hemsmc_put_u32(p + 71, periods_wanted);
     hemsmc_put_u32(p + 75, n_late_ticks);
     return hemsmc_link_send(&tx, HEMSMC_MSG_RT_REPORT, seq, REPORT_BODY);
@@ -481,7 +512,7 @@ static void send_rows(void)
 void hemsmc_rt_poll(void)
 {
     const uint8_t st = state;
-    if (st == HEMSMC_RT_ARMED && (!source ? ring_head - ring_tail >= prefill : 1)) {
+    if (st == HEMSMC_RT_ARMED && (!source ? filled >= prefill : 1)) {
         state = HEMSMC_RT_RUNNING;
         hemsmc_hal_control_timer_start(rate_hz);
     }

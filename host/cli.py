@@ -133,22 +133,23 @@ def cmd_hil(args) -> int:
     link = dict(metrics.get("link", {}))
     faults = link.pop("faults", None)
     print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in link.items()))
-    if faults:
-        print("faults injected " + json.dumps(faults["injected"]) + ", recovered " + json.dumps(faults["recovered"]))
+    _print_faults(faults)
     return 0
 
 
 def cmd_stream(args) -> int:
     from .stream.run import StreamUsageError, run_stream
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
+    wrap = _fault_wrapper(args)
     try:
         m = run_stream(_load(args), Path(args.out), mode, args.port, args.reference, not args.no_figures,
-                       periods=args.periods)
+                       periods=args.periods, wrap=wrap)
     except StreamUsageError as exc:
         raise UsageError(str(exc)) from None
     keys = ("periods", "overruns", "reference_underruns", "telemetry_lost", "update_ticks_max",
             "update_instructions_max", "max_rel_err_settled", "ended_by")
     print(" ".join(f"{k}={m[k]:.4g}" if isinstance(m[k], float) else f"{k}={m[k]}" for k in keys if k in m))
+    _print_faults(m["link"].get("faults"))
     print(f"wrote {Path(args.out) / 'log.csv'}, telemetry.csv, metrics.json" + ("" if args.no_figures else " and figures"))
     faults = m["overruns"] or m["reference_underruns"] or m["telemetry_lost"] or m["ended_by"] != "done"
     return 1 if faults else 0
@@ -363,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--port", metavar="URL", help="anything serial.serial_for_url opens")
     where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
     where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
+    _add_faults(p)
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
@@ -445,9 +447,16 @@ def _join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> l
 
 
 def _add_faults(p: argparse.ArgumentParser) -> None:
-    """--faults of a command with a link (hil; a streaming command takes it the same way)."""
+    """--faults of a command with a link (hil, stream)."""
     from .link.faults import HELP
     p.add_argument("--faults", metavar="corrupt=P,drop=P,dup=P,delay=S,seed=N", default=None, help=HELP)
+
+
+def _print_faults(faults: dict | None) -> None:
+    """The --faults line: what was injected, recovered (and, for a stream, lost)."""
+    if faults:
+        print("faults injected " + json.dumps(faults["injected"]) + ", recovered " + json.dumps(faults["recovered"])
+              + (", lost " + json.dumps(faults["lost"]) if "lost" in faults else ""))
 
 
 def _fault_wrapper(args):

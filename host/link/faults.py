@@ -93,16 +93,20 @@ class FaultInjection:
         self.ports.append(faulty)
         return faulty
 
-    def report(self, link: dict) -> dict:
-        """What was injected (per direction) and what the link recovered (from its statistics)."""
+    def report(self, link: dict, recovered: dict | None = None, lost: dict | None = None) -> dict:
+        """What was injected (per direction) and what the link recovered (from its statistics);
+        a command adds what it recovered beyond the link's retries (`recovered`) and what it lost."""
         injected: dict = {}
         for port in self.ports:
             for direction, counts in port.injected_by_direction().items():
                 d = injected.setdefault(direction, {})
                 for k, v in counts.items():
                     d[k] = d.get(k, 0) + v
-        return dict(spec=asdict(self.spec),
-                    injected=injected,
-                    recovered=dict(retries=link.get("retries", 0), bad_frames_dropped=link.get("crc_errors", 0),
-                                   stale_or_duplicate_frames=link.get("stale_frames", 0),
-                                   requests_answered=link.get("requests", 0)))
+        out = dict(spec=asdict(self.spec),
+                   injected=injected,
+                   recovered=dict(retries=link.get("retries", 0), bad_frames_dropped=link.get("crc_errors", 0),
+                                  stale_or_duplicate_frames=link.get("stale_frames", 0),
+                                  requests_answered=link.get("requests", 0), **(recovered or {})))
+        if lost is not None:
+            out["lost"] = lost
+        return out

@@ -164,6 +164,8 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
             engine.link_stats = link.stats.summary()
     metrics = _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods,
                        time.perf_counter() - wall0, interrupted, logs.ticks)
+    if hasattr(wrap, "report"):                             # a FaultInjection (--faults)
+        metrics["link"]["faults"] = wrap.report(metrics["link"], **_recovered_and_lost(metrics))
     write_metrics(out_dir / "metrics.json", metrics)
     if interrupted:
         raise KeyboardInterrupt
@@ -195,6 +197,7 @@ def _loop(sess: StreamSession, reference: str, periods: int, starve_after: int |
             state = P.RT_STATES.get((st.report or {}).get("state"), "unknown")
             raise StreamError(f"no telemetry {silence:g} s after RT_START (target {state})")
         if reference == "stream":
+            sess.resend()
             sess.feed(periods, starve_after)
         if now >= next_keepalive:
             sess.status()
@@ -221,6 +224,26 @@ def _final_report(sess: StreamSession, interrupted: bool) -> dict:
     return report
 
 
+def lost_periods(received: list, made: int, decimation: int, periods_run: int | None) -> list:
+    """[first, last] ranges of the periods whose rows were lost, from the (row, period) pairs kept,
+    in order: rows between two kept ones lie between their periods, one every `decimation` periods."""
+    ranges, prev_row, prev_period = [], -1, -decimation
+    for row, period in [*received, (made, None)]:
+        if row > prev_row + 1:
+            last = period - decimation if period is not None else (periods_run or 0) - 1
+            ranges.append([prev_period + decimation, last])
+        prev_row, prev_period = row, period
+    return ranges
+
+
+def _recovered_and_lost(m: dict) -> dict:
+    """What the stream recovered from a faulty link and what it lost (for link.faults)."""
+    return dict(recovered=dict(duplicate_rows_dropped=m["duplicate_rows"], samples_resent=m["samples_resent"],
+                               reference_frames_resent=m["reference_frames_resent"]),
+                lost=dict(telemetry_rows=m["telemetry_lost"], periods=m["lost_periods"],
+                          underrun_periods=m["reference_underruns"], late_samples=m["late_samples"]))
+
+
 def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, wall, interrupted, ticks) -> dict:
     st = sess.state
     made = report.get("rows", st.max_row + 1)
@@ -238,6 +261,9 @@ def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, 
              reference_underruns=report.get("underruns"), late_samples=report.get("late_samples"),
              overflow_samples=report.get("overflow_samples"), rejected=report.get("rejected"),
              telemetry_rows=made, rows_logged=int(log["t"].size), telemetry_lost=len(lost), lost_rows=lost,
+             lost_periods=lost_periods(st.received, made, ack["decimation"], report.get("periods")),
+             duplicate_rows=st.duplicate_rows, samples_resent=st.samples_resent,
+             reference_frames_resent=st.frames_resent,
              rows_dropped_on_target=report.get("rows_dropped"), frames_dropped_on_target=report.get("tx_dropped"),
              safe_at_end=report.get("safe"), dac_code_at_end=report.get("code"),
              update_ticks_max=report.get("update_ticks_max"), plant_ticks_max=report.get("plant_ticks_max"),

@@ -7,11 +7,25 @@ than its size (k lags the target's own period, which only makes the host more ca
 frame that arrives is dispatched as it comes: telemetry rows to the caller, reports and errors to
 the request that waits for them. A STATUS every `keepalive` seconds feeds the target's link
 watchdog and brings a fresh report.
+
+A link that loses, corrupts or repeats frames: an answered request (RT_START, RT_STOP, RT_STATUS)
+is sent again as the same bytes (type, seq, body), which the target answers again without redoing it;
+a telemetry row is kept once, by its row number (rows come in order: a row number not above the
+highest seen is a repeat); a lost row is a gap in the row numbers. A lost reference frame shows as a
+gap in the target's buffer: rows and reports carry its level, the periods from the next one the
+target takes that have their sample, so period + 1 + level (row) or periods + level (report) is the
+first period without one. That period is sent again when it was sent before the STATUS the report
+answers (the link keeps order: it was lost), or `resend_after` before a row showed it missing (a row
+can be older than that; a sample sent twice only fills its own slot again). A sample that comes
+after its period is counted late by the target.
 """
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
+
+import serial
 
 from hemsmc.codegen.config import Config
 from hemsmc.codegen.simulate import reference_strain
@@ -31,9 +45,13 @@ class StreamState:
     ended: bool = False               # a report said the run is over
     sent: int = 0                     # reference samples sent: periods 0 .. sent - 1
     last_period: int = -1             # latest period seen in telemetry
-    rows_received: int = 0
+    rows_received: int = 0            # rows kept (each row number once)
     rows_seen: set = field(default_factory=set)
+    received: list = field(default_factory=list)   # (row, period) of the rows kept, in order
     max_row: int = -1
+    duplicate_rows: int = 0           # a row number again (a repeated frame): dropped
+    samples_resent: int = 0           # reference samples sent again after the target showed them missing
+    frames_resent: int = 0
     safe_reports: int = 0
     errors: list = field(default_factory=list)
     last_rx: float = field(default_factory=time.perf_counter)   # when a frame last came
@@ -50,14 +68,22 @@ class StreamSession:
         self.state = StreamState()
         self._replies: dict[tuple[int, int], bytes] = {}
         self._waiting: int | None = None      # the seq of the request waiting for its answer
-        self._seq = 0
+        self._seq = link.seq                  # continues the session's numbers (random from its start)
+        self._ref_frames: deque = deque()     # (first, n, time sent) of the reference frames in the buffer
+        self._status_at: dict[int, float] = {}   # seq -> when that STATUS went out
+        self._gap: tuple | None = None        # (first period the target lacks, when seen, STATUS time or None)
+        buffer_s = cfg.realtime.buffer * period_s
+        self.resend_after = min(max(buffer_s / 4, 0.005), 0.05)
 
     # --- frames in -----------------------------------------------------------
     def pump(self, wait: float) -> None:
         """Read what arrives within `wait` seconds (at least what is already there) and dispatch it."""
         port = self.link.port
-        port.timeout = max(wait, 0.0)
-        chunk = port.read(max(1, port.in_waiting))
+        try:
+            port.timeout = max(wait, 0.0)
+            chunk = port.read(max(1, port.in_waiting))
+        except (serial.SerialException, OSError) as exc:
+            raise LinkError(f"port read failed: {exc}") from None
         if not chunk:
             return
         self.state.last_rx = time.perf_counter()
@@ -75,16 +101,24 @@ class StreamSession:
         st = self.state
         if msg_type == P.RT_ROW:
             row = P.parse_rt_row(body, self.real_size)
-            st.rows_received += 1
             st.last_row = time.perf_counter()
+            if row["row"] <= st.max_row:          # in order on the link: a repeat
+                st.duplicate_rows += 1
+                return
+            st.rows_received += 1
             st.rows_seen.add(row["row"])
-            st.max_row = max(st.max_row, row["row"])
+            st.received.append((row["row"], row["period"]))
+            st.max_row = row["row"]
             st.last_period = max(st.last_period, row["period"])
+            self._gap = (row["period"] + 1 + row["level"], st.last_row, None)
             self.on_row(row)
         elif msg_type == P.RT_REPORT:
             st.report = P.parse_rt_report(body)
             if st.report["state"] == 0 and st.report["reason"] != 0:
                 st.ended = True
+            asked = self._status_at.pop(seq, None) if seq else None
+            if asked is not None and st.report["state"] != 0:
+                self._gap = (st.report["periods"] + st.report["level"], time.perf_counter(), asked)
             self._keep(msg_type, seq, body)
         elif msg_type == P.SAFE:
             st.safe_reports += 1
@@ -100,13 +134,25 @@ class StreamSession:
         """An answer is kept for the request that waits for it only (keep-alives are not waited for)."""
         if seq and seq == self._waiting:
             self._replies[(msg_type, seq)] = body
+        elif msg_type != P.RT_REPORT:
+            self.link.stats.stale_frames += 1     # an answer again (a repeated frame or a retry's)
 
     # --- frames out ----------------------------------------------------------
-    def _send(self, msg_type: int, body: bytes = b"") -> int:
+    def _send(self, msg_type: int, body: bytes = b"") -> tuple[int, bytes]:
+        """A new request number and its frame, sent; returns both (a retry writes the same frame)."""
         self._seq = self._seq % 255 + 1          # seq 0 is the target's, for frames sent unasked
-        self.link.port.write(P.encode_frame(bytes([msg_type, self._seq]) + body))
+        frame = P.encode_frame(bytes([msg_type, self._seq]) + body)
+        self._write(frame)
+        return self._seq, frame
+
+    def _write(self, frame: bytes) -> None:
+        try:
+            self.link.port.write(frame)
+        except serial.SerialTimeoutException:
+            self.link.stats.write_timeouts += 1     # maybe sent in part: lost like a dropped frame
+        except (serial.SerialException, OSError) as exc:
+            raise LinkError(f"port write failed: {exc}") from None
         self.link.stats.frames_sent += 1
-        return self._seq
 
     def request(self, msg_type: int, body: bytes = b"", timeout: float | None = None,
                 retries: int | None = None) -> bytes:
@@ -115,11 +161,14 @@ class StreamSession:
         timeout = self.link.timeout if timeout is None else timeout
         retries = self.link.retries if retries is None else retries
         self.link.stats.requests += 1
+        self._replies.clear()
         for attempt in range(retries + 1):
-            if attempt:
+            if attempt:                          # the same bytes: the target answers it again
                 self.link.stats.retries += 1
-            seq = self._waiting = self._send(msg_type, body)
-            self._replies.clear()
+                self._write(frame)
+            else:
+                seq, frame = self._send(msg_type, body)
+                self._waiting = seq
             deadline = time.perf_counter() + timeout
             while time.perf_counter() < deadline:
                 if (want, seq) in self._replies:
@@ -147,7 +196,8 @@ class StreamSession:
 
     def status(self) -> None:
         """A STATUS without waiting: keeps the link alive; the report is dispatched when it comes."""
-        self._send(P.RT_STATUS)
+        seq, _ = self._send(P.RT_STATUS)
+        self._status_at[seq] = time.perf_counter()
 
     def stop(self, timeout: float | None = None, retries: int | None = None) -> dict:
         report = P.parse_rt_report(self.request(P.RT_STOP, timeout=timeout, retries=retries))
@@ -165,8 +215,34 @@ class StreamSession:
             return 0                      # whole frames while the ring is more than half full
         while st.sent < end:
             n = min(batch, end - st.sent)
-            samples = [reference_strain(self.cfg, (st.sent + i) * self.period_s) for i in range(n)]
-            self._send(P.RT_REF, P.pack_rt_ref(st.sent, samples, self.real_size))
+            self._send_ref(st.sent, n)
             st.sent += n
             sent += n
         return sent
+
+    def _send_ref(self, first: int, n: int) -> None:
+        samples = [reference_strain(self.cfg, (first + i) * self.period_s) for i in range(n)]
+        self._send(P.RT_REF, P.pack_rt_ref(first, samples, self.real_size))
+        frames = self._ref_frames
+        frames.append((first, n, time.perf_counter()))
+        while frames and frames[0][0] + frames[0][1] <= self.state.last_period + 1:
+            frames.popleft()                  # taken by the target (or gone)
+
+    def resend(self) -> int:
+        """Send again the first sample the target showed missing, if it was lost (see the module
+        comment); returns how many samples were sent again."""
+        if self._gap is None:
+            return 0
+        gap, seen, asked = self._gap
+        self._gap = None
+        st = self.state
+        if gap >= st.sent or gap <= st.last_period:
+            return 0                          # not sent yet, or its period is gone
+        when = next((t for first, n, t in reversed(self._ref_frames) if first <= gap < first + n), None)
+        if when is None or (when >= asked if asked is not None else seen - when < self.resend_after):
+            return 0                          # may still be on its way
+        n = min(st.ack["max_batch"], st.sent - gap)
+        self._send_ref(gap, n)
+        st.samples_resent += n
+        st.frames_resent += 1
+        return n
