@@ -94,8 +94,11 @@ def _lockstep_on(tables, cfg, cache) -> float:
 def _check_paper_run(m, expected_max_rel_err):
     assert m["periods"] == 500 and m["ended_by"] == "done"
     assert m["overruns"] == 0 and m["reference_underruns"] == 0
-    assert m["telemetry_lost"] == 0 and m["lost_rows"] == []
+    assert m["telemetry_lost"] == 0 and m["lost_rows"] == [] and m["lost_periods"] == []
     assert m["safe_at_end"] is True
+    # a clean link: nothing repeated, nothing sent again, no fault report
+    assert m["duplicate_rows"] == 0 and m["samples_resent"] == 0 and m["link"]["retries"] == 0
+    assert "faults" not in m["link"]
     # periods without a tick are only those of host stalls (native build), never of the controller
     assert m["rows_logged"] + m["skipped_periods"] == 500 and (m["skipped_periods"] == 0) == (m["late_ticks"] == 0)
     if not m["late_ticks"]:

@@ -80,7 +80,10 @@ def _value(key: str, text: str):
 
 
 class FaultInjection:
-    """Port wrapper of a FaultSpec; one FaultyPort per wrapped port, seeded seed, seed + 1, ..."""
+    """Port wrapper of a FaultSpec; one FaultyPort per wrapped port, seeded seed, seed + 1, ...
+    (port_type: a FaultyPort subclass, e.g. one that also records what it did)."""
+
+    port_type = FaultyPort
 
     def __init__(self, spec: FaultSpec):
         self.spec = spec
@@ -88,7 +91,7 @@ class FaultInjection:
 
     def __call__(self, port) -> FaultyPort:
         s = self.spec
-        faulty = FaultyPort(port, seed=s.seed + len(self.ports), drop=s.drop, corrupt=s.corrupt,
+        faulty = self.port_type(port, seed=s.seed + len(self.ports), drop=s.drop, corrupt=s.corrupt,
                             dup=s.dup, delay=s.delay, unit=s.unit)
         self.ports.append(faulty)
         return faulty
