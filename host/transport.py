@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import time
+from collections import deque
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -65,7 +66,9 @@ class FaultyPort:
     unit="byte": each byte is dropped, corrupted (one bit flipped) or duplicated with probability
     drop, corrupt, dup. unit="frame": the same per frame (a run of bytes up to its 0x00 delimiter,
     held until the delimiter arrives; one bit of one byte flipped), and each frame is `delay`
-    seconds late. FaultyPort(port, rate, seed) spreads `rate` evenly over the three byte faults."""
+    seconds late: a line of latency each way, which holds what passes it without blocking the
+    caller (a write returns at once; a read waits no longer than its timeout, and meanwhile writes
+    out what is due). FaultyPort(port, rate, seed) spreads `rate` evenly over the three byte faults."""
 
     def __init__(self, port, rate: float = 0.0, seed: int = 0, *, drop: float | None = None,
                  corrupt: float | None = None, dup: float | None = None, delay: float = 0.0,
@@ -81,6 +84,7 @@ class FaultyPort:
         self.rng = random.Random(seed)
         self._counts = {d: {"dropped": 0, "corrupted": 0, "duplicated": 0, "delayed": 0} for d in ("tx", "rx")}
         self._held = {"tx": bytearray(), "rx": bytearray()}
+        self._line = {"tx": deque(), "rx": deque()}     # (when due, bytes): the delay's latency
 
     @property
     def injected(self) -> dict:
@@ -121,16 +125,51 @@ class FaultyPort:
             if frame and self.delay:
                 self._counts[direction]["delayed"] += 1
         del held[:end]
-        if out and self.delay:
-            time.sleep(self.delay)
         return bytes(out)
 
     def write(self, data: bytes) -> int:
-        self.port.write(self._mangle(data, "tx"))
+        out = self._mangle(data, "tx")
+        if not self.delay:
+            self.port.write(out)
+            return len(data)
+        if out:
+            self._line["tx"].append((time.perf_counter() + self.delay, out))
+        self._release_tx()
         return len(data)
 
+    def _release_tx(self) -> None:
+        line, now = self._line["tx"], time.perf_counter()
+        while line and line[0][0] <= now:
+            self.port.write(line.popleft()[1])
+
     def read(self, n: int = 1) -> bytes:
-        return self._mangle(self.port.read(n), "rx")
+        if not self.delay:
+            return self._mangle(self.port.read(n), "rx")
+        total = self.port.timeout                  # the caller's
+        end = None if total is None else time.perf_counter() + total
+        line = self._line["rx"]
+        looked = False
+        try:
+            while True:
+                self._release_tx()
+                now = time.perf_counter()
+                if line and line[0][0] <= now:
+                    out = bytearray()
+                    while line and line[0][0] <= now:
+                        out += line.popleft()[1]
+                    return bytes(out)
+                if end is not None and now >= end:
+                    if looked:
+                        return b""                 # waited as long as asked, and looked once more
+                    looked = True
+                due = [q[0][0] for q in self._line.values() if q]
+                limits = [t for t in (end, min(due) if due else None) if t is not None]
+                self.port.timeout = max(0.0, min(limits) - now) if limits else None
+                got = self._mangle(self.port.read(max(1, self.port.in_waiting)), "rx")
+                if got:
+                    line.append((time.perf_counter() + self.delay, got))
+        finally:
+            self.port.timeout = total
 
     @property
     def in_waiting(self) -> int:

@@ -189,3 +189,24 @@ def test_stream_faults_on_the_command_line(build_cache, tmp_path):
     assert json.dumps(faults["injected"]) in line and json.dumps(faults["lost"]) in line
     assert faults["spec"] == dict(corrupt=0.01, drop=0.01, dup=0.01, delay=0.0, seed=7, unit="frame")
     assert (run.returncode == 1) == bool(faults["lost"]["telemetry_rows"] or faults["lost"]["underrun_periods"])
+
+
+def test_delay_is_latency_not_a_blocked_host(build_cache, tmp_path):
+    """delay=S holds each frame S seconds on its way without blocking the side that sends or reads:
+    a stream keeps its reference flowing (no underrun) and its round trips take 2 S."""
+    import serial
+    import time
+    loop = FaultyPort(serial.serial_for_url("loop://", timeout=0.0), delay=0.05, unit="frame")
+    frame = P.encode_frame(b"\x01\x02abc")
+    t0 = time.perf_counter()
+    loop.write(frame)
+    assert time.perf_counter() - t0 < 0.01                 # the write does not wait
+    loop.timeout = 0.0
+    assert loop.read(100) == b""                           # not there yet
+    loop.timeout = 1.0
+    assert loop.read(100) == frame and 0.09 < time.perf_counter() - t0 < 0.5   # out and back: 2 S
+    m = _run(load(SAMPLED1), tmp_path, build_cache, FaultInjection(parse_faults("delay=0.03,seed=1", 0.2)),
+             periods=1500)
+    assert m["ended_by"] == "done" and m["periods"] == 1500
+    assert m["reference_underruns"] == 0 and m["late_samples"] == 0 and m["telemetry_lost"] == 0
+    assert m["link"]["rtt_p50_s"] >= 0.06 and m["link"]["faults"]["injected"]["rx"]["delayed"] >= 1500

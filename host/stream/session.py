@@ -15,9 +15,10 @@ highest seen is a repeat); a lost row is a gap in the row numbers. A lost refere
 gap in the target's buffer: rows and reports carry its level, the periods from the next one the
 target takes that have their sample, so period + 1 + level (row) or periods + level (report) is the
 first period without one. That period is sent again when it was sent before the STATUS the report
-answers (the link keeps order: it was lost), or `resend_after` before a row showed it missing (a row
-can be older than that; a sample sent twice only fills its own slot again). A sample that comes
-after its period is counted late by the target.
+answers (the link keeps order: it was lost), or longer before a row showed it missing than
+`resend_after` (a quarter of the buffer, 5 to 50 ms) and 1.5 times the slowest of the last STATUS
+round trips (a row can be older than that; a sample sent twice only fills its own slot again). A
+sample that comes after its period is counted late by the target.
 """
 from __future__ import annotations
 
@@ -74,6 +75,7 @@ class StreamSession:
         self._gap: tuple | None = None        # (first period the target lacks, when seen, STATUS time or None)
         buffer_s = cfg.realtime.buffer * period_s
         self.resend_after = min(max(buffer_s / 4, 0.005), 0.05)
+        self._status_rtt: deque = deque(maxlen=8)  # the last STATUS round trips (s)
 
     # --- frames in -----------------------------------------------------------
     def pump(self, wait: float) -> None:
@@ -117,6 +119,8 @@ class StreamSession:
             if st.report["state"] == 0 and st.report["reason"] != 0:
                 st.ended = True
             asked = self._status_at.pop(seq, None) if seq else None
+            if asked is not None:
+                self._status_rtt.append(time.perf_counter() - asked)
             if asked is not None and st.report["state"] != 0:
                 self._gap = (st.report["periods"] + st.report["level"], time.perf_counter(), asked)
             self._keep(msg_type, seq, body)
@@ -169,9 +173,11 @@ class StreamSession:
             else:
                 seq, frame = self._send(msg_type, body)
                 self._waiting = seq
-            deadline = time.perf_counter() + timeout
+            sent_at = time.perf_counter()
+            deadline = sent_at + timeout
             while time.perf_counter() < deadline:
                 if (want, seq) in self._replies:
+                    self.link.stats.rtt_s.append(time.perf_counter() - sent_at)
                     return self._replies.pop((want, seq))
                 if (P.ERROR, seq) in self._replies:
                     code = self._replies.pop((P.ERROR, seq))[0]
@@ -239,7 +245,8 @@ class StreamSession:
         if gap >= st.sent or gap <= st.last_period:
             return 0                          # not sent yet, or its period is gone
         when = next((t for first, n, t in reversed(self._ref_frames) if first <= gap < first + n), None)
-        if when is None or (when >= asked if asked is not None else seen - when < self.resend_after):
+        patience = max(self.resend_after, 1.5 * max(self._status_rtt, default=0.0))
+        if when is None or (when >= asked if asked is not None else seen - when < patience):
             return 0                          # may still be on its way
         n = min(st.ack["max_batch"], st.sent - gap)
         self._send_ref(gap, n)
