@@ -239,8 +239,7 @@ RT_ACK_FORMAT = "<BHBHII"
 
 
 def parse_rt_ack(body: bytes) -> dict:
-    if len(body) != struct.calcsize(RT_ACK_FORMAT):
-        raise ValueError(f"RT_ACK of {len(body)} bytes, expected {struct.calcsize(RT_ACK_FORMAT)}")
+    _expect_length("RT_ACK", body, struct.calcsize(RT_ACK_FORMAT))
     status, buffer, batch, decimation, rate_hz, tick_hz = struct.unpack(RT_ACK_FORMAT, body)
     return dict(status=status, buffer=buffer, max_batch=batch, decimation=decimation, rate_hz=rate_hz,
                 tick_hz=tick_hz)
@@ -252,8 +251,7 @@ def rt_row_format(real_size: int) -> str:
 
 def parse_rt_row(body: bytes, real_size: int) -> dict:
     fmt = rt_row_format(real_size)
-    if len(body) != struct.calcsize(fmt):
-        raise ValueError(f"RT_ROW of {len(body)} bytes, expected {struct.calcsize(fmt)}")
+    _expect_length("RT_ROW", body, struct.calcsize(fmt))
     row, period, flags, code, level, ticks, eps, eps_ref, u, s, eps_mat = struct.unpack(fmt, body)
     return dict(row=row, period=period, flags=flags, code=code, level=level, ticks=ticks, eps=eps,
                 eps_ref=eps_ref, u=u, s=s, eps_mat=eps_mat)
@@ -267,8 +265,7 @@ RT_REPORT_FORMAT = "<BBBH" + "I" * 16 + "HII"
 
 
 def parse_rt_report(body: bytes) -> dict:
-    if len(body) != struct.calcsize(RT_REPORT_FORMAT):
-        raise ValueError(f"RT_REPORT of {len(body)} bytes, expected {struct.calcsize(RT_REPORT_FORMAT)}")
+    _expect_length("RT_REPORT", body, struct.calcsize(RT_REPORT_FORMAT))
     d = dict(zip(RT_REPORT_FIELDS, struct.unpack(RT_REPORT_FORMAT, body)))
     d["safe"] = bool(d["safe"])
     if d["interval_min"] == 0xFFFFFFFF:
