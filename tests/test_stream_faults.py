@@ -210,3 +210,24 @@ def test_delay_is_latency_not_a_blocked_host(build_cache, tmp_path):
     assert m["ended_by"] == "done" and m["periods"] == 1500
     assert m["reference_underruns"] == 0 and m["late_samples"] == 0 and m["telemetry_lost"] == 0
     assert m["link"]["rtt_p50_s"] >= 0.06 and m["link"]["faults"]["injected"]["rx"]["delayed"] >= 1500
+
+
+def test_on_qemu_the_rows_kept_are_those_of_a_clean_run(build_cache, tmp_path):
+    """The target's loop never waits on the link: under faults (QEMU's clock is virtual, so both runs
+    are the same trajectory) every row kept equals the clean run's row of that period, and no period
+    went without its reference, the buffer refilled past the prefill while frames were lost."""
+    for tool in ("cc", "arm-none-eabi-gcc", "qemu-system-arm"):
+        require_tool(tool)
+    cfg = load(SAMPLED1)
+    kw = dict(cache=build_cache, figures=False, progress=False, periods=1500)
+    clean = run_stream(cfg, tmp_path / "clean", "qemu", **kw)
+    wrap = FaultInjection(parse_faults("corrupt=0.02,drop=0.02,dup=0.02,seed=3", 0.2))
+    faulty = run_stream(cfg, tmp_path / "faulty", "qemu", wrap=wrap, **kw)
+    assert clean["telemetry_lost"] == 0 and faulty["telemetry_lost"] > 0 and faulty["duplicate_rows"] > 0
+    assert clean["reference_underruns"] == faulty["reference_underruns"] == 0 and faulty["late_samples"] == 0
+    a, b = _rows(tmp_path / "clean"), _rows(tmp_path / "faulty")
+    at = {int(p): i for i, p in enumerate(a["period"])}
+    j = [at[int(p)] for p in b["period"]]
+    assert b.size == 1500 - faulty["telemetry_lost"]
+    assert np.array_equal(a["code"][j], b["code"]) and np.array_equal(a["eps"][j], b["eps"])
+    assert faulty["max_rel_err_settled"] <= clean["max_rel_err_settled"]
