@@ -75,7 +75,7 @@
 #define HEMSMC_MSG_RT_ROW 0xA1      /* telemetry, unasked, seq 0: row u32, period u32, flags u8, code u16,
                                      * level u16, update ticks u32, eps, eps_ref, u, s, eps_mat of the
                                      * virtual plant over the period (NaN on hardware) (real) */
-#define HEMSMC_MSG_RT_REPORT 0xA2   /* body: see realtime.c put_report; unasked (seq 0) at the end of a run */
+#define HEMSMC_MSG_RT_REPORT 0xA2   /* body: see realtime.c report(); unasked (seq 0) at the end of a run */
 
 #define HEMSMC_RT_OK 0
 #define HEMSMC_RT_BUSY 1            /* START while a run is on */
