@@ -340,12 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("hil", help="HIL session: the firmware's controller on a target, the plant here")
     _add_run_args(p, hil=True)
-    where = p.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", metavar="URL",
-                       help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
-    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU (board: --target)")
-    where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
-    _add_faults(p)
+    _add_link(p, "build the MCU image and run it on QEMU (board: --target)")
     p.add_argument("--target", choices=("mps2-an386", "stm32f405"), default="mps2-an386",
                    help="board of --qemu: mps2-an386 (default) or stm32f405 (QEMU netduinoplus2)")
     p.set_defaults(func=cmd_hil)
@@ -360,11 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: realtime.reference of the config)")
     p.add_argument("--periods", type=int, default=None,
                    help="control periods to run (default: the config's run, simulation.steps / control_period)")
-    where = p.add_mutually_exclusive_group(required=True)
-    where.add_argument("--port", metavar="URL", help="anything serial.serial_for_url opens")
-    where.add_argument("--qemu", action="store_true", help="build the MCU image and run it on QEMU mps2-an386")
-    where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
-    _add_faults(p)
+    _add_link(p, "build the MCU image and run it on QEMU mps2-an386")
     p.set_defaults(func=cmd_stream)
 
     p = sub.add_parser("forward", help="forward model eps_mat for a field sequence")
@@ -446,8 +437,13 @@ def _join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> l
     return out
 
 
-def _add_faults(p: argparse.ArgumentParser) -> None:
-    """--faults of a command with a link (hil, stream)."""
+def _add_link(p: argparse.ArgumentParser, qemu_help: str) -> None:
+    """Where the firmware runs (one of --port, --qemu, --native-pty) and --faults on its link."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--port", metavar="URL",
+                       help="anything serial.serial_for_url opens: /dev/ttyUSB0, socket://host:port, rfc2217://...")
+    where.add_argument("--qemu", action="store_true", help=qemu_help)
+    where.add_argument("--native-pty", action="store_true", help="run the host build on a pseudo-terminal")
     from .link.faults import HELP
     p.add_argument("--faults", metavar="corrupt=P,drop=P,dup=P,delay=S,seed=N", default=None, help=HELP)
 
