@@ -163,7 +163,10 @@ def test_lost_answers_are_retried_as_the_same_request(build_cache, tmp_path):
     m = _run(load(SAMPLED1), tmp_path, build_cache, lambda port: Scripted(port, note_tx, drop_rx), periods=300)
     assert [q[0] for q in lost] == [P.RT_ACK, P.RT_REPORT]
     assert m["link"]["retries"] == 2 and m["ended_by"] == "done" and m["periods"] == 300
-    assert m["telemetry_lost"] == 0 and m["rows_logged"] == 300 and m["safe_at_end"] is True
+    # one row a period; a period the host OS stalled the native process through is merged into the
+    # next tick (counted as skipped, no row of its own): those are not rows lost on the link
+    assert m["telemetry_lost"] == 0 and m["safe_at_end"] is True
+    assert m["rows_logged"] == m["telemetry_rows"] == 300 - m["skipped_periods"]
 
 
 def test_lost_periods_name_the_periods_of_the_missing_rows():
