@@ -419,6 +419,11 @@ def _realtime_checks(cfg: Config) -> None:
                           f"the host refills the buffer from the telemetry, one row every decimation periods")
 
 
+def real_size(cfg: Config) -> int:
+    """Bytes of the generated core's real type (firmware.real), as frames carry it."""
+    return 4 if cfg.firmware.real == "float" else 8
+
+
 def dac_step(cfg: Config) -> float:
     """Field of one DAC code step (the output stage's gain), per dac.mapping  [V/m]."""
     n = 2 ** cfg.dac.bits

@@ -15,7 +15,7 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from .config import Config, dac_field, to_dict
+from .config import Config, dac_field, real_size, to_dict
 from .model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
 from .tables import CoreTables, choose_core_tables
 
@@ -136,11 +136,11 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     and closed loop; with `example`, hemsmc_example.c; with `vplant`, the MCU's virtual actuator,
     codegen/vplant.py)."""
     real = cfg.firmware.real
-    real_size = 4 if real == "float" else 8
+    size = real_size(cfg)
     t = tables if tables is not None else choose_core_tables(cfg)
     h = cfg.hash()
     ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
-               dac_codes=cfg.dac_codes, dac_mapping=cfg.dac.mapping, t=t, real=real, real_size=real_size,
+               dac_codes=cfg.dac_codes, dac_mapping=cfg.dac.mapping, t=t, real=real, real_size=size,
                control_period=cfg.simulation.control_period,
                control_period_ns=int(round(cfg.simulation.h * cfg.simulation.control_period * 1e9)),
                safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=cfg.reference)
@@ -160,11 +160,11 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
                   forward_error=t.forward_error, accuracy=cfg.firmware.accuracy,
                   study=[dict(n_Fc=n, n_EI=j, forward_error=e) for n, j, e in t.study],
                   map_pitch_codes=t.pitch, code_range=[t.code_lo, t.code_hi], start_code=t.start_code,
-                  flash_bytes=t.flash_bytes(real_size), ram_bytes=t.ram_bytes(real_size),
+                  flash_bytes=t.flash_bytes(size), ram_bytes=t.ram_bytes(size),
                   max_trials=t.max_trials)
     if vplant:
         report["vplant"] = dict(n_Fc=vt.core.n_Fc, n_EI=vt.core.n_EI, forward_error=vt.core.forward_error,
-                                flash_bytes=vt.flash_bytes(real_size))
+                                flash_bytes=vt.flash_bytes(size))
     return Generated(files, t, report)
 
 

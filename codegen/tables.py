@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step
+from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step, real_size
 from .control import LawParams
 from .convergence import first_meeting, test_excitation
 from .inverse import HemPeriod, InverseResult
@@ -374,8 +374,7 @@ def _choose_core_tables(_key: str, cfg: Config) -> CoreTables:
     t = built[pair]
     tables = dataclasses.replace(t, forward_error=study[-1][1],
                                  study=[(b.n_Fc, b.n_EI, e) for (p, e) in study for b in [built[p]]])
-    real = 4 if cfg.firmware.real == "float" else 8
-    check_budgets(cfg, tables, real)
+    check_budgets(cfg, tables, real_size(cfg))
     return tables
 
 

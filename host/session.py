@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 
 import serial
 
-from hemsmc.codegen.config import Config
+from hemsmc.codegen.config import Config, real_size
 from hemsmc.codegen.control import Measurement, Response
 
 from . import protocol as P
@@ -211,7 +211,7 @@ def handshake(link: Link, cfg: Config) -> P.Hello:
         raise ConfigMismatch(f"firmware built from config {hello.config_id.hex()}…, this config is "
                              f"{cfg.hash()[:16]}…: {hello_differences(hello, cfg)}; rebuild it "
                              f"(hemsmc generate / hil builds it)")
-    want_real = 4 if cfg.firmware.real == "float" else 8
+    want_real = real_size(cfg)
     if hello.real_size != want_real or hello.dac_bits != cfg.dac.bits:
         raise ConfigMismatch(f"firmware has {hello.real_size}-byte reals and {hello.dac_bits} DAC bits, "
                              f"the config {want_real} and {cfg.dac.bits}")

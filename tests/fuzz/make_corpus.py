@@ -55,14 +55,12 @@ def record_hil(cfg) -> bytes:
 def sim_session(cfg, periods: int = 3) -> list[bytes]:
     """The SIM messages of a native closed-loop run on the host board: SIM_START (sampled scheme,
     eps0 = eps_d(0)), then SIM_PERIOD with the reference at each period's start."""
-    import math
     import struct
-    r, T = cfg.reference, cfg.simulation.control_period * cfg.simulation.h
-    w = 2 * math.pi * r.frequency
-    out = [bytes([P.SIM_START, 1]) + struct.pack("<Bd", 1, r.offset)]
+    from hemsmc.codegen.simulate import reference_strain
+    T = cfg.simulation.control_period * cfg.simulation.h
+    out = [bytes([P.SIM_START, 1]) + struct.pack("<Bd", 1, reference_strain(cfg, 0.0)[0])]
     for k in range(periods):
-        out.append(bytes([P.SIM_PERIOD, 2 + k]) + struct.pack("<dd", r.offset + r.amplitude * math.sin(w * k * T),
-                                                              r.amplitude * w * math.cos(w * k * T)))
+        out.append(bytes([P.SIM_PERIOD, 2 + k]) + struct.pack("<dd", *reference_strain(cfg, k * T)))
     return out
 
 
@@ -85,7 +83,7 @@ def write(directory: Path, data: bytes) -> None:
 
 def realtime_sessions(cfg, lockstep: list[bytes]) -> list[list[tuple[int, bytes | int]]]:
     """Harness scripts of real-time runs (one control period is 1/5 of safe_timeout here)."""
-    R = 4 if cfg.firmware.real == "float" else 8
+    R = config.real_size(cfg)
     seq = iter(range(1, 256))
 
     def frame(kind: int, body: bytes = b"") -> tuple[int, bytes]:
