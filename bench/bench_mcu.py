@@ -28,7 +28,7 @@ from bench_native import per_update_c  # noqa: E402
 
 from hemsmc.codegen import config  # noqa: E402
 from hemsmc.codegen.config import ConfigError  # noqa: E402
-from hemsmc.host import qemu, session  # noqa: E402
+from hemsmc.host.link import qemu, session  # noqa: E402
 from hemsmc.host.build import BuildError  # noqa: E402
 from hemsmc.host.hil import HilEngine  # noqa: E402
 from hemsmc.host.run import run_to_dir  # noqa: E402

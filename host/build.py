@@ -277,7 +277,7 @@ def export_tree(cfg: Config, out_dir: Path, board: str = "mps2-an386", profile=N
     shutil.copytree(FIRMWARE_DIR / "boards" / board, out_dir / "boards" / board, dirs_exist_ok=True,
                     ignore=shutil.ignore_patterns("echo_test.c", "board_test.c"))
     shutil.copy2(FIRMWARE_DIR / "boards" / "cortex_m.h", out_dir / "boards" / "cortex_m.h")
-    from . import qemu
+    from .link import qemu
     makefile = TREE_MAKEFILE.format(board=board, hash=cfg.hash(), extra=mcu_extra_flags(cfg),
                                     sources=" ".join(f"$(CURDIR)/{s}" for s in FIRMWARE_SOURCES),
                                     machine=qemu.MACHINES[board].name, shift=qemu.DEFAULT_SHIFT,

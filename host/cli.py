@@ -21,8 +21,8 @@ from hemsmc.codegen.config import ConfigError
 from .build import BuildError
 from .inputs import InputError, check_out_dir, check_out_file, read_text, write_text_atomic
 from .progress import phase
-from .protocol import ProtocolError
-from .session import LinkError
+from .link.protocol import ProtocolError
+from .link.session import LinkError
 from .signals import Terminated, exit_status, stop_signals_raise
 
 

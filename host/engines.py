@@ -25,11 +25,11 @@ from hemsmc.codegen.control import ReferenceController
 from hemsmc.codegen.simulate import (LOG_COLUMNS, RunStats, paper_refused, reference_strain, reference_strains,
                                      run)
 
-from . import protocol as P
+from .link import protocol as P
 from .build import build
 from .progress import phase
-from .session import LinkError, TargetLost, explain_failure
-from .transport import stop_process
+from .link.session import LinkError, TargetLost, explain_failure
+from .link.transport import stop_process
 
 _BATCH_HEAD = [("status", "u1"), ("evaluations", "u1"), ("cycle", "u1"), ("cap", "u1"), ("code", "<u2"),
                ("iterations", "<u2"), ("micros", "<u4"), ("pad", "<u4"), ("field", "<f8"), ("u", "<f8"),

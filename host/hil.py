@@ -17,9 +17,9 @@ from hemsmc.codegen.simulate import Plant, RunStats, run
 from .build import BuildError
 from .engines import built, core_info_of
 from .progress import phase
-from .protocol import CLOCK_SOURCES, ProtocolError
-from .session import Link, LinkError, RemoteController, explain_failure, real_name
-from .transport import native_pty, open_url
+from .link.protocol import CLOCK_SOURCES, ProtocolError
+from .link.session import Link, LinkError, RemoteController, explain_failure, real_name
+from .link.transport import native_pty, open_url
 
 
 def law_warning(cfg: Config, config_path) -> str | None:
@@ -53,7 +53,7 @@ class HilEngine:
         if mode not in ("port", "qemu", "native-pty"):
             raise ValueError(f"mode {mode!r}")
         self.mode, self.port_url, self.cache = mode, port, cache
-        self.target = target          # the MCU board QEMU runs (host/qemu.py MACHINES)
+        self.target = target          # the MCU board QEMU runs (host/link/qemu.py MACHINES)
         self.name = {"port": "hil-port", "qemu": "hil-qemu", "native-pty": "hil-native-pty"}[mode]
         self.wrap = wrap              # optional port wrapper: fault injection (host/link/faults.py)
         self.link_stats = None
@@ -90,7 +90,7 @@ class HilEngine:
             with native_pty(self.image.binary, cfg.link.baud, cfg.link.timeout) as (port, proc):
                 yield port, proc
         else:
-            from . import qemu
+            from .link import qemu
             if qemu.find_qemu() is None:
                 raise BuildError("qemu-system-arm not found: apt-get install qemu-system-arm")
             shift = qemu.DEFAULT_SHIFT if self.qemu_shift is None else self.qemu_shift
@@ -127,7 +127,7 @@ class HilEngine:
         if not costs:
             return {}
         if self.mode == "qemu":
-            from . import qemu
+            from .link import qemu
             clock_hz = qemu.MACHINES[self.target].cpu_hz
             ins = [qemu.instructions_from_ticks(c, qemu.DEFAULT_SHIFT, clock_hz) for c in costs]
             return dict(update_instructions_mean=sum(ins) / len(ins), update_instructions_max=max(ins),

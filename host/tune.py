@@ -124,7 +124,7 @@ def native_evaluator(cfg: Config, law: str, cache: Path | None = None):
     from .sweep.sample import native_metrics
     period = cfg.simulation.h * cfg.simulation.control_period
 
-    from .session import TargetLost
+    from .link.session import TargetLost
 
     def evaluate(kp: float, ki_t: float, gain: float):
         c = config_with(cfg, law, kp * gain, ki_t * gain / period)

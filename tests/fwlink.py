@@ -11,7 +11,7 @@ import struct
 import subprocess
 import time
 
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 
 ERROR_BODY = "<BBBB"        # error, type of the request, field, expected length
 
@@ -25,7 +25,7 @@ class RawTarget:
         self.frames: list[tuple[float, bytes]] = []      # (arrival time, payload), not yet taken
 
     def close(self) -> None:
-        from hemsmc.host.transport import stop_process
+        from hemsmc.host.link.transport import stop_process
         for f in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
             try:
                 f.close()

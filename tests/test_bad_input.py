@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from hemsmc.host import cli
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from helpers import ROOT
 
 S1 = str(ROOT / "configs" / "sampled_case1.toml")

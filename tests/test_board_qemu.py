@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import serial
 
-from hemsmc.host import qemu
+from hemsmc.host.link import qemu
 from tools import require_tool
 
 BOARD = Path(__file__).resolve().parent.parent / "firmware" / "boards" / "mps2-an386"

@@ -15,13 +15,14 @@ import pytest
 import serial
 
 from hemsmc.codegen.control import Measurement
-from hemsmc.host import boards, qemu
+from hemsmc.host import boards
+from hemsmc.host.link import qemu
 from hemsmc.host.build import export_tree
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.log import read_log
 from hemsmc.host.run import run_to_dir
-from hemsmc.host.session import Link, RemoteController
-from hemsmc.host.transport import open_url
+from hemsmc.host.link.session import Link, RemoteController
+from hemsmc.host.link.transport import open_url
 from helpers import ROOT, load
 from tools import require_tool
 

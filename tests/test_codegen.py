@@ -13,7 +13,7 @@ from hemsmc.codegen.simulate import run
 from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.build import BuildError, build, warning_flags
 from hemsmc.host.engines import NativeEngine
-from hemsmc.host.session import TargetLost
+from hemsmc.host.link.session import TargetLost
 from helpers import CASE1, CASE2, ROOT, load
 from native import compile_driver, drive, generate_to, have
 from tools import require_tool

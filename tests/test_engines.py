@@ -5,7 +5,7 @@ import pytest
 
 from hemsmc.codegen.simulate import LOG_COLUMNS
 from hemsmc.host.engines import NativeEngine
-from hemsmc.host.session import TargetLost
+from hemsmc.host.link.session import TargetLost
 from helpers import CASE1, load
 from tools import require_tool
 

@@ -10,7 +10,7 @@ import pytest
 
 from hemsmc.codegen.config import dac_field
 from hemsmc.codegen.simulate import Plant, reference_strain
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.link import wire as W
 from hemsmc.host.build import build
 from fwlink import RawTarget, error_of, update_body

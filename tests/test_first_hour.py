@@ -91,8 +91,8 @@ def test_hil_warns_for_law21_and_names_the_config(capsys, tmp_path):
 def test_hello_mismatch_names_what_differs(tmp_path):
     require_tool("cc")
     from hemsmc.host.build import build
-    from hemsmc.host.session import ConfigMismatch, Link, RemoteController
-    from hemsmc.host.transport import native_pty
+    from hemsmc.host.link.session import ConfigMismatch, Link, RemoteController
+    from hemsmc.host.link.transport import native_pty
     cfg = load(SAMPLED1)
     binary = build(cfg, "host", tmp_path / "cache").binary
     other = load(SAMPLED1, "dac.bits=9", "controller.law=paper", "firmware.real=double",
@@ -138,7 +138,7 @@ def _make(tree, *args, env=None, **kw):
 def test_every_recipe_of_the_generated_makefile_runs(tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
-    from hemsmc.host.qemu import _free_port
+    from hemsmc.host.link.qemu import _free_port
     from hemsmc.host.log import read_metrics
     tree = tmp_path / "tree"
     cfg = load(SAMPLED1, "simulation.steps=300")

@@ -39,7 +39,7 @@ def test_each_target_passes_its_corpus_and_a_smoke_run(built):
 def test_the_seed_corpus_speaks_the_current_protocol():
     """Every RT_START framed in a handlers seed has the body length of the wire format now (the seeds
     of an older protocol would only exercise its length error, never a run)."""
-    from hemsmc.host import protocol as P
+    from hemsmc.host.link import protocol as P
     from hemsmc.host.link import wire as W
     starts = 0
     for real in ("float", "double"):

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.control import Measurement
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.build import build
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.log import read_log
 from hemsmc.host.run import run_to_dir
-from hemsmc.host.session import ConfigMismatch, Link, LinkError, RemoteController
-from hemsmc.host.transport import FaultyPort, native_pty
+from hemsmc.host.link.session import ConfigMismatch, Link, LinkError, RemoteController
+from hemsmc.host.link.transport import FaultyPort, native_pty
 from helpers import ROOT, load
 from test_simulate import hemsmc
 from tools import require_tool
@@ -111,8 +111,8 @@ def test_firmware_drives_the_safe_code_on_silence(target, cache):
         if target == "qemu":
             require_tool("arm-none-eabi-gcc")
             require_tool("qemu-system-arm")
-            from hemsmc.host import qemu
-            from hemsmc.host.transport import open_url
+            from hemsmc.host.link import qemu
+            from hemsmc.host.link.transport import open_url
             q = stack.enter_context(qemu.launch(build(cfg, "mps2-an386", cache).binary))
             port = open_url(q.url, timeout=1.0)
             stack.callback(port.close)
@@ -153,9 +153,9 @@ def test_exported_tree_builds_anywhere_and_answers_hello(tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")
     import shutil
-    from hemsmc.host import qemu
+    from hemsmc.host.link import qemu
     from hemsmc.host.build import export_tree
-    from hemsmc.host.transport import open_url
+    from hemsmc.host.link.transport import open_url
     cfg = load(SAMPLED1)
     report = export_tree(cfg, tmp_path / "tree")
     assert report["size"]["text"] > report["flash_bytes"] and report["size"]["bss"] >= report["ram_bytes"]

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import serial
 
-from hemsmc.host import protocol as P
-from hemsmc.host.session import Link, LinkError, TargetLost
+from hemsmc.host.link import protocol as P
+from hemsmc.host.link.session import Link, LinkError, TargetLost
 
 
 @pytest.mark.parametrize("n", [0, 1, 2, 253, 254, 255, 508, 1000])

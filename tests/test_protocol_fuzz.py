@@ -1,4 +1,4 @@
-"""Property-based fuzz of host/protocol.py (hypothesis), and a differential against the firmware's C codec.
+"""Property-based fuzz of host/link/protocol.py (hypothesis), and a differential against the firmware's C codec.
 
 The C side is firmware/protocol.c built into a shared library (tests/c/protocol_shim.c) with the host
 compiler: for the same payloads both sides put the same bytes on the wire, and for the same arbitrary
@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hemsmc.firmware import FIRMWARE_DIR
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from helpers import ROOT
 from tools import require_tool
 

@@ -13,8 +13,8 @@ from hemsmc.host.engines import NativeEngine
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.link.faults import FaultInjection, parse_faults
 from hemsmc.host.run import run_to_dir
-from hemsmc.host.session import Link, RemoteController
-from hemsmc.host.transport import FaultyPort, native_pty
+from hemsmc.host.link.session import Link, RemoteController
+from hemsmc.host.link.transport import FaultyPort, native_pty
 from helpers import ROOT, load
 from tools import require_tool
 

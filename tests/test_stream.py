@@ -13,12 +13,12 @@ import pytest
 
 from hemsmc.codegen import vplant
 from hemsmc.codegen.config import ConfigError
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.log import read_log
 from hemsmc.host.run import run_to_dir
 from hemsmc.host.stream.run import StreamUsageError, run_stream
-from hemsmc.host.transport import FaultyPort
+from hemsmc.host.link.transport import FaultyPort
 from helpers import ROOT, load, stderr_on_a_terminal
 from tools import require_tool
 
@@ -67,8 +67,8 @@ def _lockstep_on(tables, cfg, cache) -> float:
     from hemsmc.codegen.control import Measurement
     from hemsmc.codegen.simulate import reference_strain
     from hemsmc.host.build import build
-    from hemsmc.host.session import Link, RemoteController
-    from hemsmc.host.transport import native_pty
+    from hemsmc.host.link.session import Link, RemoteController
+    from hemsmc.host.link.transport import native_pty
     plant, s, T = vplant.VirtualPlant(tables), cfg.sensor, 1e-3
     f = np.float32
     errs = []

@@ -7,10 +7,10 @@ import sys
 
 import numpy as np
 
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.link.faults import FaultInjection, parse_faults
 from hemsmc.host.stream.run import lost_periods, run_stream
-from hemsmc.host.transport import FaultyPort
+from hemsmc.host.link.transport import FaultyPort
 from helpers import ROOT, load
 from tools import require_tool
 

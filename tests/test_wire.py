@@ -5,7 +5,7 @@ import struct
 import pytest
 
 from hemsmc.firmware import FIRMWARE_DIR
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.link import wire as W
 
 

@@ -2,14 +2,14 @@
 
 parse_faults() validates the text (one-line errors naming the key and the allowed range) against
 the config's link timing and returns a FaultInjection: a port wrapper (give it to an engine as
-``wrap``) that builds one host.transport.FaultyPort per port it wraps and reports, for
+``wrap``) that builds one host.link.transport.FaultyPort per port it wraps and reports, for
 metrics.json -> link -> faults, what was injected and what the link recovered.
 """
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ..transport import FaultyPort
+from .transport import FaultyPort
 
 KEYS = ("corrupt", "drop", "dup", "delay", "seed", "unit")
 HELP = ("fault injection on the link, both ways: corrupt=P,drop=P,dup=P (probabilities per frame, "

@@ -5,10 +5,10 @@ Everything else derives from it:
   - firmware/protocol_wire.h, the C side (codes, body lengths, field offsets), rendered from this
     module: ``python3 -m hemsmc.host.link.wire > firmware/protocol_wire.h`` (tests/test_wire.py fails
     when the committed header is not the rendering);
-  - host/protocol.py, the host side (its constants, struct formats and parsers come from here);
+  - host/link/protocol.py, the host side (its constants, struct formats and parsers come from here);
   - the tests (tests/test_firmware_link.py, the fuzz harness through the header).
 
-Framing (COBS, CRC-32) is in host/protocol.py and firmware/protocol.c. A body is little-endian; a
+Framing (COBS, CRC-32) is in host/link/protocol.py and firmware/protocol.c. A body is little-endian; a
 "real" field is the core's hemsmc_real, whose size (4 or 8 bytes) HELLO_ACK names.
 """
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """One real-time run into a directory (``hemsmc stream``).
 
 The target is started and the session shaken hands with exactly as in ``hil`` (host/hil.py,
-host/session.py). Then START, the reference streamed under flow control (or generated on the
+host/link/session.py). Then START, the reference streamed under flow control (or generated on the
 target), every telemetry row written as it arrives to log.csv (the usual columns, one row per
 logged control period at t = k T) and telemetry.csv (every field of the row), a live progress line,
 STOP, metrics.json and the figures. Ctrl-C or SIGTERM: STOP is sent (the target drives its safe
@@ -21,11 +21,11 @@ import numpy as np
 from hemsmc.codegen.config import Config, dac_field
 from hemsmc.codegen.simulate import LOG_COLUMNS
 
-from .. import protocol as P
+from ..link import protocol as P
 from ..hil import HilEngine
 from ..log import LogWriter, compute_metrics, read_log, write_metrics
 from ..progress import Progress
-from ..session import Link, LinkError, TargetLost, explain_failure, handshake
+from ..link.session import Link, LinkError, TargetLost, explain_failure, handshake
 from ..signals import handled
 from .session import RowGaps, StreamError, StreamSession
 
@@ -179,7 +179,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
     plan = wave_table(cfg, T) if reference == "table" else None     # refused before anything starts
     engine = HilEngine(mode, port, cache)
     engine.name = f"stream-{mode}"
-    from .. import qemu
+    from ..link import qemu
     engine.qemu_shift = qemu.REALTIME_SHIFT
     engine.prepare(cfg)
     out_dir = Path(out_dir)
@@ -350,7 +350,7 @@ def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, 
     if logs.ticks_mean is not None:
         m["update_ticks_mean"] = float(logs.ticks_mean)
     if mode == "qemu" and report.get("update_ticks_max") is not None:
-        from .. import qemu
+        from ..link import qemu
         shift = qemu.REALTIME_SHIFT
         m.update(icount_shift=shift,
                  update_instructions_max=qemu.instructions_from_ticks(report["update_ticks_max"], shift),

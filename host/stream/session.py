@@ -1,4 +1,4 @@
-"""A real-time run over a link (after the HELLO handshake of host/session.py).
+"""A real-time run over a link (after the HELLO handshake of host/link/session.py).
 
 The target runs on its own clock; the host never waits for it in lockstep. It keeps the target's
 reference ring full without overflowing it: sample j (for period j; with realtime.reference_step
@@ -37,9 +37,9 @@ import serial
 from hemsmc.codegen.config import Config
 from hemsmc.codegen.simulate import reference_strain
 
-from .. import protocol as P
+from ..link import protocol as P
 from ..link import wire as W
-from ..session import Link, LinkError, TargetLost
+from ..link.session import Link, LinkError, TargetLost
 
 
 class StreamError(LinkError):

@@ -1,4 +1,4 @@
-/* The firmware's codec as a shared library for the differential test of host/protocol.py:
+/* The firmware's codec as a shared library for the differential test of host/link/protocol.py:
  * one decoder, fed byte by byte, and the encoder. Built with -DHEMSMC_FRAME_MAX=N. */
 #include "protocol.h"
 

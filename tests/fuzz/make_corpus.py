@@ -8,7 +8,7 @@ the double core, and writes:
   corpus/stream_REAL/     the bytes as sent, and variants (a retry, garbage between frames)
   corpus/handlers_REAL/   the same frames as harness scripts (fuzz_firmware.c: op, length, bytes),
                           with a silence longer than link.safe_timeout and a retry after it
-and real-time sessions as the host's stream session frames them (host/protocol.py): a run on the
+and real-time sessions as the host's stream session frames them (host/link/protocol.py): a run on the
 target's reference with keep-alives, a streamed run with reference frames, overruns and a late tick,
 a lockstep request during a run and a lockstep retry after one; and the scripts of the firmware's
 safety findings (scenarios.py).
@@ -19,7 +19,7 @@ import hashlib
 from pathlib import Path
 
 from hemsmc.codegen import config
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 from hemsmc.host.hil import HilEngine
 
 from scenarios import (CLOCK, OP_COST, OP_FRAME, OP_GARBAGE, OP_IDLE, OP_LATE, OP_RETRY, OP_STALL, script,

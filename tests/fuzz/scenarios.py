@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hemsmc.host import protocol as P
+from hemsmc.host.link import protocol as P
 
 CLOCK = b"\x80\x00\x00"            # harness clock start: 2^23 ticks before the wrap
 OP_FRAME, OP_GARBAGE, OP_IDLE, OP_RETRY, OP_STALL, OP_COST, OP_LATE, OP_PREEMPT = range(8)

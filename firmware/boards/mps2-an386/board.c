@@ -7,7 +7,7 @@
  * (a period counter) the lowest. Under QEMU -icount shift=S every instruction is 2^S ns of virtual
  * time and both timers count 25 MHz of that time: at 1 kHz the period is 25,000 ticks = 1 ms of
  * the target's (virtual) clock, i.e. 10^6 / 2^S instructions (125,000 at S = 3, the shift of
- * real-time runs; host/qemu.py).
+ * real-time runs; host/link/qemu.py).
  *
  * Built with HEMSMC_VIRTUAL_ACTUATOR (for QEMU) the strain sensor is served by the tabulated plant
  * of hemsmc_vplant.c, stepped in the timer interrupt after the control tick (over the period that

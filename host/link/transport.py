@@ -16,7 +16,7 @@ from pathlib import Path
 
 import serial
 
-from .signals import die_with_parent
+from ..signals import die_with_parent
 
 
 def open_url(url: str, baud: int = 115200, timeout: float = 1.0):

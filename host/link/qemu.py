@@ -23,7 +23,7 @@ import time
 import typing
 from collections.abc import Iterator, Sequence
 
-from .signals import die_with_parent
+from ..signals import die_with_parent
 from .transport import stop_process
 
 QEMU = "qemu-system-arm"
@@ -43,7 +43,7 @@ class Machine(typing.NamedTuple):
 # far (a HELLO sent at once was lost in half the launches on a loaded host; after 0.3 s, in none):
 # launch waits boot_s. mps2's UART model holds early bytes until the firmware reads them.
 def _netduinoplus2() -> Machine:
-    from .boards import QEMU_BOARD, load_board
+    from ..boards import QEMU_BOARD, load_board
     return Machine("netduinoplus2", 168e6, 0.3, load_board(QEMU_BOARD).usart.qemu_serial)
 
 

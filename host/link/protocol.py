@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from cobs import cobs
 
-from .link import wire as W
+from . import wire as W
 
 PROTOCOL_VERSION = W.VERSION
 
