@@ -27,8 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from hemsmc.codegen import config, render
-from hemsmc.codegen.control import Measurement, ReferenceController
-from hemsmc.codegen.simulate import reference_strain
+from hemsmc.codegen.science.control import Measurement, ReferenceController
+from hemsmc.codegen.science.simulate import reference_strain
 from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.firmware import FIRMWARE_DIR
 from hemsmc.host.build import warning_flags

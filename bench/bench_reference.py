@@ -16,9 +16,9 @@ from pathlib import Path
 
 
 from hemsmc.codegen import config
-from hemsmc.codegen.control import Measurement, ReferenceController
-from hemsmc.codegen.model import plant_model, prepared_state
-from hemsmc.codegen.simulate import reference_strain, run
+from hemsmc.codegen.science.control import Measurement, ReferenceController
+from hemsmc.codegen.science.model import plant_model, prepared_state
+from hemsmc.codegen.science.simulate import reference_strain, run
 
 
 def per_call(fn, n: int) -> float:

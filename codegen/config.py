@@ -161,7 +161,7 @@ class Simulation:
 
 @dataclass(frozen=True)
 class Reference:
-    """The reference strain eps_d(t), by kind (codegen/reference.py defines each): 'sine' (the
+    """The reference strain eps_d(t), by kind (codegen/science/reference.py defines each): 'sine' (the
     default) offset + amplitude sin(2 pi frequency t); 'triangle' the same with straight ramps and
     turns rounded over `rounding` of the period; 'steps' `levels` held `dwell` s each, ramps at
     `rate_limit` (0: jumps); 'multisine' offset + sum of sines (`phases` default: Schroeder's);
@@ -391,7 +391,7 @@ def _build_section(name: str, cls, raw: Any):
 
 def _build_reference(raw: Any) -> Reference:
     """[reference]: the keys of its kind (reference.KIND_KEYS), each checked like any other key."""
-    from .reference import KIND_KEYS
+    from .science.reference import KIND_KEYS
     if not isinstance(raw, dict):
         raise ConfigError(f"reference = {raw!r}: must be a table [reference]")
     kind = _check_value("reference.kind", raw.get("kind", "sine"), _meta(Reference, "kind"))
@@ -499,7 +499,7 @@ def _physical_cross_checks(cfg: Config) -> None:
 
 def _reference_checks(cfg: Config) -> None:
     """The reference of any kind: readable, positive, within half the control rate, covering the run."""
-    from . import reference as R
+    from .science import reference as R
     r, sim = cfg.reference, cfg.simulation
     period = sim.h * sim.control_period
     run_time = sim.h * sim.steps
@@ -557,7 +557,7 @@ REFERENCE_RATE_MAX = 1000.0        # strain/s: HEMSMC_INPUT_RATE_MAX of the core
 
 
 def _realtime_checks(cfg: Config) -> None:
-    from .reference import span
+    from .science.reference import span
     s, r = cfg.sensor, cfg.reference
     lo, hi = span(r, cfg.simulation.h * cfg.simulation.steps)
     top = s.offset + s.gain * (2 ** s.adc_bits - 1)
@@ -565,7 +565,7 @@ def _realtime_checks(cfg: Config) -> None:
         raise ConfigError(f"sensor.gain = {s.gain!r}: the sensor range [{s.offset:g}, {top:g}] (sensor.offset "
                           f"+ gain * (2^adc_bits - 1)) must hold the reference [{lo:g}, {hi:g}]")
     if cfg.realtime.reference == "table" or (cfg.realtime.reference == "target" and r.kind != "sine"):
-        from .reference import table_plan      # the target plays it from its wave table: one period fits
+        from .science.reference import table_plan      # the target plays it from its wave table: one period fits
         try:
             table_plan(r, cfg.simulation.h * cfg.simulation.control_period, cfg.realtime.table)
         except ValueError as exc:
@@ -580,7 +580,7 @@ def digest(cfg: Config, without: tuple = ()) -> str:
     """sha256 of the config's values but the sections `without` (Config.hash: all of them)."""
     d = {k: v for k, v in to_dict(cfg).items() if k not in without}
     if cfg.reference.kind == "file" and "reference" in d:   # the run follows the file's contents, not its name
-        from .reference import file_digest
+        from .science.reference import file_digest
         d["reference"]["file_sha256"] = file_digest(cfg.reference.file)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
@@ -695,7 +695,7 @@ def set_key(raw: dict, section: str, key: str, value: Any, where: str) -> None:
         raise ConfigError(f"{where}: unknown key {section}.{key}; [{section}] has: "
                           f"{', '.join(f.name for f in fields(_SECTION_TYPES[section]))}")
     if (section, key) == ("reference", "kind") and isinstance(raw.get("reference"), dict):
-        from .reference import KIND_KEYS
+        from .science.reference import KIND_KEYS
         keys = sum(KIND_KEYS.get(value, ((), ())), ())
         raw["reference"] = {k: v for k, v in raw["reference"].items() if k in keys}
     raw.setdefault(section, {})[key] = value

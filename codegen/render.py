@@ -16,7 +16,7 @@ import jinja2
 import numpy as np
 
 from .config import Config, dac_field, real_size, to_dict
-from .model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
+from .science.model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
 from .tables import CoreTables, choose_core_tables
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
@@ -111,7 +111,7 @@ def _plant_context(cfg: Config) -> dict:
     init = prepared_state(model, cfg)
     slope, offset = switching_force_coefficients(cfg.material)
     n = model.nodes
-    from .plant import TWO_PI, PlantConstants
+    from .science.plant import TWO_PI, PlantConstants
     x = PlantConstants.of(cfg)
     extra = dict(x.__dict__, dynamic=int(x.dynamic), two_pi=TWO_PI,
                  slew_step=x.slew_step if x.slew_step != float("inf") else 1e300)
@@ -142,7 +142,7 @@ def target_sine(cfg: Config):
     r = cfg.reference
     if r.kind == "sine":
         return r
-    from .reference import value
+    from .science.reference import value
     return types.SimpleNamespace(offset=value(r, 0.0)[0], amplitude=0.0, frequency=0.0)
 
 

@@ -24,13 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step, real_size, digest
-from .control import LawParams
-from .convergence import first_meeting, test_excitation
-from .inverse import HemPeriod, InverseResult
-from .model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
+from .science.control import LawParams
+from .science.convergence import first_meeting, test_excitation
+from .science.inverse import HemPeriod, InverseResult
+from .science.model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
                     plant_model, prepared_state, strain_coefficients, strain_from_fractions,
                     transition_rates)
-from .quadrature import EI_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
+from .science.quadrature import EI_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
 
 FC_CANDIDATES = (4, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48)
 EI_FACTORS = (2, 1)            # E_I node spacing in narrowest mixture widths
@@ -178,7 +178,7 @@ def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1) -> CoreTables:
 
 def reference_offset(cfg: Config) -> float:
     """eps_d(0), where the run starts."""
-    from .reference import value
+    from .science.reference import value
     return value(cfg.reference, 0.0)[0]
 
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import Config, dac_field
-from .model import (Actuator, PhaseFractions, implicit_euler_map, plant_model, prepared_state,
+from .science.model import (Actuator, PhaseFractions, implicit_euler_map, plant_model, prepared_state,
                     strain_from_fractions, transition_rates)
-from .simulate import reference_strain
+from .science.simulate import reference_strain
 from .tables import CoreTables, build_core_tables, choose_core_tables, dac_step, safe_code
 
 FILES = ("hemsmc_vplant.h", "hemsmc_vplant.c")

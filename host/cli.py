@@ -201,7 +201,7 @@ FORWARD_COLUMNS = ("t", "E", "eps_mat", "P")
 
 
 def cmd_forward(args) -> int:
-    from hemsmc.codegen.model import plant_model, prepared_state
+    from hemsmc.codegen.science.model import plant_model, prepared_state
     cfg = _load(args)
     if not 0 < args.dt <= FORWARD_MAX_DT:
         raise UsageError(f"--dt {args.dt!r}: must be > 0 and <= {FORWARD_MAX_DT:g} (s)")

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from hemsmc.codegen.config import Config, ConfigError
-from hemsmc.codegen.plant import PlantConstants
-from hemsmc.codegen.control import ReferenceController
-from hemsmc.codegen.simulate import (LOG_COLUMNS, RunStats, paper_refused, reference_strain, reference_strains,
+from hemsmc.codegen.science.plant import PlantConstants
+from hemsmc.codegen.science.control import ReferenceController
+from hemsmc.codegen.science.simulate import (LOG_COLUMNS, RunStats, paper_refused, reference_strain, reference_strains,
                                      run)
 
 from .link import protocol as P
@@ -52,7 +52,7 @@ class ReferenceEngine:
 
     def core_info(self, cfg: Config) -> dict:
         """Real type and node counts of the inverse model that computed the control."""
-        from hemsmc.codegen.model import inverse_model
+        from hemsmc.codegen.science.model import inverse_model
         nodes = inverse_model(cfg).nodes
         return dict(real="double", core_n_Fc=int(nodes.Fc_axis.size), core_n_EI=int(nodes.EI_axis.size))
 

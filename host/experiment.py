@@ -64,7 +64,7 @@ def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
 
 def reference_motion_floor(cfg: Config) -> float:
     """Half the reference's largest motion over one held period, A w T / 2 for a sine (strain)."""
-    from hemsmc.codegen.reference import max_rate
+    from hemsmc.codegen.science.reference import max_rate
     r, sim = cfg.reference, cfg.simulation
     if r.kind == "sine":
         return 0.5 * r.amplitude * 2 * math.pi * r.frequency * sim.h * sim.control_period

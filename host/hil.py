@@ -2,7 +2,7 @@
 
 The target is reached through serial.serial_for_url: a real port, QEMU's UART
 (``--qemu``: the MCU image on an emulated Cortex-M4F) or the host build on a
-pseudo-terminal (``--native-pty``). The loop is codegen.simulate.run in the
+pseudo-terminal (``--native-pty``). The loop is codegen.science.simulate.run in the
 sampled scheme (a real target cannot iterate on the plant), the plant the
 converged numpy model; only the controller is remote.
 """
@@ -12,7 +12,7 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from hemsmc.codegen.config import Config
-from hemsmc.codegen.simulate import Plant, RunStats, run
+from hemsmc.codegen.science.simulate import Plant, RunStats, run
 
 from .build import BuildError
 from .engines import built, core_info_of

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from hemsmc.codegen.config import Config, dac_code_range, dac_step
-from hemsmc.codegen.simulate import LOG_COLUMNS, RunStats
+from hemsmc.codegen.science.simulate import LOG_COLUMNS, RunStats
 
 
 class LogWriter:
@@ -126,7 +126,7 @@ def compute_metrics(cfg: Config, log: dict[str, np.ndarray], stats: RunStats | N
 
 def reference_range(cfg: Config) -> float:
     """Peak-to-peak range of the reference over the run (strain): what the field's error is a fraction of."""
-    from hemsmc.codegen.reference import span
+    from hemsmc.codegen.science.reference import span
     lo, hi = span(cfg.reference, cfg.simulation.h * cfg.simulation.steps)
     return hi - lo
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.config import dac_field
-from hemsmc.codegen.control import LawParams, LawState, Measurement, ReferenceController, baseline_update
-from hemsmc.codegen.simulate import run
+from hemsmc.codegen.science.control import LawParams, LawState, Measurement, ReferenceController, baseline_update
+from hemsmc.codegen.science.simulate import run
 from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.engines import NativeEngine
 from helpers import CASE1, load

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import serial
 
-from hemsmc.codegen.control import Measurement
+from hemsmc.codegen.science.control import Measurement
 from hemsmc.host import boards
 from hemsmc.host.link import qemu
 from hemsmc.host.build import export_tree

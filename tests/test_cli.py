@@ -1,6 +1,6 @@
 import numpy as np
 
-from hemsmc.codegen.model import plant_model, prepared_state
+from hemsmc.codegen.science.model import plant_model, prepared_state
 from helpers import CASE1, load
 from test_simulate import hemsmc
 

@@ -7,9 +7,9 @@ import pytest
 
 from hemsmc.codegen import render
 from hemsmc.codegen.config import dac_code_of, dac_field, dac_step
-from hemsmc.codegen.control import Measurement, ReferenceController
-from hemsmc.codegen.model import plant_model, prepared_state
-from hemsmc.codegen.simulate import run
+from hemsmc.codegen.science.control import Measurement, ReferenceController
+from hemsmc.codegen.science.model import plant_model, prepared_state
+from hemsmc.codegen.science.simulate import run
 from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.build import BuildError, build, warning_flags
 from hemsmc.host.engines import NativeEngine
@@ -97,8 +97,8 @@ def test_tables_match_the_hem_model():
     t = choose_core_tables(cfg)
     assert t.pitch == 4 and (t.code_hi - t.code_lo) % t.pitch == 0
     model = TableModel(t)
-    from hemsmc.codegen.inverse import HemPeriod
-    from hemsmc.codegen.model import HemModel
+    from hemsmc.codegen.science.inverse import HemPeriod
+    from hemsmc.codegen.science.model import HemModel
     from hemsmc.codegen.tables import core_nodes
     nodes, _ = core_nodes(cfg, 8)
     hem = HemPeriod(HemModel(cfg.material, nodes), cfg)

@@ -3,7 +3,7 @@ process that dies mid-run is a clear error."""
 import numpy as np
 import pytest
 
-from hemsmc.codegen.simulate import LOG_COLUMNS
+from hemsmc.codegen.science.simulate import LOG_COLUMNS
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.link.session import TargetLost
 from helpers import CASE1, load

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.config import dac_field
-from hemsmc.codegen.simulate import Plant, reference_strain
+from hemsmc.codegen.science.simulate import Plant, reference_strain
 from hemsmc.host.link import protocol as P
 from hemsmc.host.link import wire as W
 from hemsmc.host.build import build

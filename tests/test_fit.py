@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen import config
-from hemsmc.codegen.model import inverse_model, plant_model, prepared_state
+from hemsmc.codegen.science.model import inverse_model, plant_model, prepared_state
 from hemsmc.host import cli
 from hemsmc.host.fit.data import load_loops
 from hemsmc.host.fit.driver import run_fit

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from hemsmc.codegen.control import Measurement
+from hemsmc.codegen.science.control import Measurement
 from hemsmc.host.link import protocol as P
 from hemsmc.host.build import build
 from hemsmc.host.engines import NativeEngine

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.config import dac_field
-from hemsmc.codegen.inverse import BisectionInverse, HemPeriod
-from hemsmc.codegen.model import plant_model, prepared_state
+from hemsmc.codegen.science.inverse import BisectionInverse, HemPeriod
+from hemsmc.codegen.science.model import plant_model, prepared_state
 from helpers import load
 
 

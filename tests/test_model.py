@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from hemsmc.codegen import convergence
-from hemsmc.codegen.model import Actuator, PhaseFractions, activation_energy, plant_model, prepared_state
+from hemsmc.codegen.science import convergence
+from hemsmc.codegen.science.model import Actuator, PhaseFractions, activation_energy, plant_model, prepared_state
 from helpers import load
 
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen.config import ConfigError, to_dict
-from hemsmc.codegen.control import ReferenceController
-from hemsmc.codegen.plant import Noise, PlantConstants, amplifier_step, resonance_step, sensor_step
-from hemsmc.codegen.simulate import run
+from hemsmc.codegen.science.control import ReferenceController
+from hemsmc.codegen.science.plant import Noise, PlantConstants, amplifier_step, resonance_step, sensor_step
+from hemsmc.codegen.science.simulate import run
 from hemsmc.codegen.tables import TableModel, choose_core_tables
 from hemsmc.host.engines import NativeEngine
 from helpers import CASE1, load

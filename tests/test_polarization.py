@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from hemsmc.codegen.model import PhaseFractions, plant_model
+from hemsmc.codegen.science.model import PhaseFractions, plant_model
 from hemsmc.host import cli
 from helpers import CASE1, load
 from test_simulate import hemsmc
@@ -72,7 +72,7 @@ def test_forward_writes_the_columns_asked_for(tmp_path, capsys):
     data = np.array([line.split(",") for line in lines[1:]], dtype=float)
     np.testing.assert_allclose(data[:, 0], 1e-4 * np.arange(1, 201), rtol=1e-12)
     np.testing.assert_array_equal(data[:, 1], fields)
-    from hemsmc.codegen.model import prepared_state
+    from hemsmc.codegen.science.model import prepared_state
     cfg = load(CASE1, "quadrature.n_Fc=8", "quadrature.n_EI=8")
     model = plant_model(cfg)
     expect, _ = model.forward_outputs(fields, 1e-4, prepared_state(model, cfg))

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from hemsmc.codegen import quadrature as q
+from hemsmc.codegen.science import quadrature as q
 from helpers import load
 
 

@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from hemsmc.codegen import reference as R
+from hemsmc.codegen.science import reference as R
 from hemsmc.codegen.config import ConfigError
-from hemsmc.codegen.simulate import reference_strain, reference_strains
+from hemsmc.codegen.science.simulate import reference_strain, reference_strains
 from helpers import CASE1, load
 
 FAST = CASE1.parent / "fast12_case1.toml"
@@ -203,8 +203,8 @@ def test_rows_and_columns_agree_for_every_kind(tmp_path):
 @pytest.mark.parametrize("kind", ["triangle", "file"])
 def test_native_and_numpy_twin_give_the_same_codes(tmp_path, kind):
     """The native batch process is fed the host's reference: the same codes as the numpy twin."""
-    from hemsmc.codegen.control import ReferenceController
-    from hemsmc.codegen.simulate import run
+    from hemsmc.codegen.science.control import ReferenceController
+    from hemsmc.codegen.science.simulate import run
     from hemsmc.codegen.tables import TableModel, choose_core_tables
     from hemsmc.host.engines import NativeEngine
     from tools import require_tool
@@ -226,8 +226,8 @@ def test_native_and_numpy_twin_give_the_same_codes(tmp_path, kind):
 def test_a_file_reference_runs_through_a_hil_session(tmp_path, build_cache):
     """hil: the host sends the reference to the firmware; a CSV made outside the tool gives the same
     codes as the numpy twin of the core on the same numpy plant (double core, host build on a pty)."""
-    from hemsmc.codegen.control import ReferenceController
-    from hemsmc.codegen.simulate import run
+    from hemsmc.codegen.science.control import ReferenceController
+    from hemsmc.codegen.science.simulate import run
     from hemsmc.codegen.tables import TableModel, choose_core_tables
     from hemsmc.host.hil import HilEngine
     from tools import require_tool

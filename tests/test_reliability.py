@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from hemsmc.codegen.control import Measurement
+from hemsmc.codegen.science.control import Measurement
 from hemsmc.host.build import build
 from hemsmc.host.engines import NativeEngine
 from hemsmc.host.hil import HilEngine

@@ -5,8 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from hemsmc.codegen.control import ReferenceController
-from hemsmc.codegen.simulate import LOG_COLUMNS, run
+from hemsmc.codegen.science.control import ReferenceController
+from hemsmc.codegen.science.simulate import LOG_COLUMNS, run
 from hemsmc.host.calibrate import calibrate_e_max
 from hemsmc.host.engines import ReferenceEngine
 from hemsmc.host.log import read_log

@@ -64,8 +64,8 @@ def m4_lockstep(m4_plant, build_cache):
 def _lockstep_on(tables, cfg, cache) -> float:
     """Lockstep (hil's session, the firmware's float core on the host build) with the M4's plant, read
     through the same sensor: the settled max relative error at the sampling instants."""
-    from hemsmc.codegen.control import Measurement
-    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.codegen.science.control import Measurement
+    from hemsmc.codegen.science.simulate import reference_strain
     from hemsmc.host.build import build
     from hemsmc.host.link.session import Link, RemoteController
     from hemsmc.host.link.transport import native_pty
@@ -309,7 +309,7 @@ def test_a_reference_streamed_every_few_periods_is_interpolated_on_the_target(bu
     reference on the target is the cubic Hermite interpolant of the two samples around it (values and
     rates), within the float core's rounding, and within the interpolant's error bound of the true one."""
     _tools("native-pty")
-    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.codegen.science.simulate import reference_strain
     step = 10
     cfg = load(SAMPLED1, f"realtime.reference_step={step}")
     m = _stream("native-pty", cfg, tmp_path, build_cache)
@@ -343,7 +343,7 @@ def test_a_wave_table_is_played_looped_on_the_target(mode, table, build_cache, t
     the reference each period is the sample itself (the float core's rounding); with 30 entries one
     every 4 periods, interpolated, within the interpolant's error bound."""
     _tools(mode)
-    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.codegen.science.simulate import reference_strain
     cfg = load(SAMPLED1, f"realtime.table={table}")
     m = _stream(mode, cfg, tmp_path, build_cache, reference="table")
     assert m["ended_by"] == "done" and m["periods"] == 500 and m["reference_underruns"] == 0

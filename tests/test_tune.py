@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from hemsmc.codegen.control import LawParams, LawState, Measurement, baseline_update
+from hemsmc.codegen.science.control import LawParams, LawState, Measurement, baseline_update
 from hemsmc.host.tune import ROBUST_FACTOR, ROBUST_GAINS, search
 from helpers import CASE1, load
 

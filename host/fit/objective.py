@@ -2,7 +2,7 @@
 
 All sets share the node counts, the poling run and the data's field; their nodes are laid end to
 end, so one pass over the samples evaluates the base point or every finite-difference column of the
-Jacobian together. The step is codegen.model's (rates (2)-(4), implicit Euler on (1)) rearranged for
+Jacobian together. The step is codegen.science.model's (rates (2)-(4), implicit Euler on (1)) rearranged for
 numpy speed, where the cost is the element operations: F/Fc = a E + b with a, b per pair and node,
 exp(-gamma Delta G) / tau = exp(g (1 - clip(F/Fc))^2 + l), in place, and the 2 x 2 implicit system
 solved by Cramer's rule. tests/test_fit.py checks it against HemModel.
@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from hemsmc.codegen.config import Config
-from hemsmc.codegen.model import Actuator, inverse_model, output_from_sums, plant_model, poling_field
+from hemsmc.codegen.science.model import Actuator, inverse_model, output_from_sums, plant_model, poling_field
 
 from .data import LoopData
 from .params import Param, apply

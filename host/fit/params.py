@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from hemsmc.codegen.config import Config, ConfigError, Densities, Material
-from hemsmc.codegen.model import perturbed_densities
+from hemsmc.codegen.science.model import perturbed_densities
 
 from . import FitInputError
 

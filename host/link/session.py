@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 import serial
 
 from hemsmc.codegen.config import Config, real_size
-from hemsmc.codegen.control import Measurement, Response
+from hemsmc.codegen.science.control import Measurement, Response
 
 from . import protocol as P
 
@@ -219,7 +219,7 @@ def handshake(link: Link, cfg: Config) -> P.Hello:
 
 
 class RemoteController:
-    """The firmware's controller reached over a link: a Controller for codegen.simulate.run."""
+    """The firmware's controller reached over a link: a Controller for codegen.science.simulate.run."""
 
     def __init__(self, link: Link, cfg: Config, engine: str):
         self.link = link

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hemsmc.codegen.config import Config, dac_field
-from hemsmc.codegen.simulate import LOG_COLUMNS
+from hemsmc.codegen.science.simulate import LOG_COLUMNS
 
 from ..link import protocol as P
 from ..hil import HilEngine
@@ -74,11 +74,11 @@ def check_link_budget(cfg: Config, rate_hz: int, reference: str = "stream") -> N
 
 
 def wave_table(cfg: Config, period_s: float) -> tuple[int, list]:
-    """One period of the reference (codegen/reference.py: period) as a wave table for the target:
+    """One period of the reference (codegen/science/reference.py: period) as a wave table for the target:
     (step, entries), entry j the reference and its rate at j step control periods into a period, as
     few periods apart as realtime.table allows (the target interpolates between them and loops it)."""
-    from hemsmc.codegen import reference as waveform
-    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.codegen.science import reference as waveform
+    from hemsmc.codegen.science.simulate import reference_strain
     from ..link import wire
     try:
         step, entries = waveform.table_plan(cfg.reference, period_s, cfg.realtime.table, wire.RT_REF_STEP_MAX)

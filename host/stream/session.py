@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import serial
 
 from hemsmc.codegen.config import Config
-from hemsmc.codegen.simulate import reference_strain
+from hemsmc.codegen.science.simulate import reference_strain
 
 from ..link import protocol as P
 from ..link import wire as W

@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hemsmc.codegen import config as C  # noqa: E402
-from hemsmc.codegen.control import INVERSE_LAWS  # noqa: E402
+from hemsmc.codegen.science.control import INVERSE_LAWS  # noqa: E402
 
 from .run import read_results  # noqa: E402
 
@@ -171,7 +171,7 @@ def _vs_rate(out, by, laws, refs, rates, plant, hz) -> Path:
 
 def reference_period(cfg) -> float:
     """One period of the reference (s), at most the settled part of the run."""
-    from hemsmc.codegen import reference as R
+    from hemsmc.codegen.science import reference as R
     r, sim = cfg.reference, cfg.simulation
     if r.kind in ("sine", "triangle"):
         p = 1.0 / r.frequency if r.frequency else math.inf

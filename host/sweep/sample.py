@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hemsmc.codegen.simulate import LOG_COLUMNS
+from hemsmc.codegen.science.simulate import LOG_COLUMNS
 
 from .spec import Spec
 

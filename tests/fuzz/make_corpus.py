@@ -58,7 +58,7 @@ def sim_session(cfg, periods: int = 3) -> list[bytes]:
     """The SIM messages of a native closed-loop run on the host board: SIM_START (sampled scheme,
     eps0 = eps_d(0)), then SIM_PERIOD with the reference at each period's start."""
     import struct
-    from hemsmc.codegen.simulate import reference_strain
+    from hemsmc.codegen.science.simulate import reference_strain
     T = cfg.simulation.control_period * cfg.simulation.h
     out = [bytes([P.SIM_START, 1]) + struct.pack("<Bd", 1, reference_strain(cfg, 0.0)[0])]
     for k in range(periods):

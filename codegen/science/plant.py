@@ -1,7 +1,7 @@
 """The plant beyond the model the controller knows ([plant], every option off by default).
 
 One definition of each element, stepped once per plant step h, used by the numpy plant
-(codegen/simulate.py Plant) and rendered into the native plant (hemsmc_plant.c): the same
+(codegen/science/simulate.py Plant) and rendered into the native plant (hemsmc_plant.c): the same
 constants, the same operations, the same noise sequence.
 
 * amplifier: the field follows the DAC code's field through a first-order lag of

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 from . import reference
-from .config import Config, ConfigError, dac_field, to_dict
+from ..config import Config, ConfigError, dac_field, to_dict
 from .control import Measurement, Response
 from .model import Actuator, HemModel, plant_model, prepared_state
 from .plant import Noise, PlantConstants, amplifier_step, gained, resonance_step, sensor_step
@@ -34,7 +34,7 @@ class Controller(Protocol):
 
 
 def reference_strain(cfg: Config, t: float) -> tuple[float, float]:
-    """eps_d(t) and its time derivative, for every kind of [reference] (codegen/reference.py)."""
+    """eps_d(t) and its time derivative, for every kind of [reference] (codegen/science/reference.py)."""
     return reference.value(cfg.reference, t)
 
 
@@ -45,7 +45,7 @@ def reference_strains(cfg: Config, t: np.ndarray) -> np.ndarray:
 
 class Plant:
     """The 'true' actuator: converged HEM + lumped dynamics, stepped one h at a time; with [plant]
-    options (codegen/plant.py) an amplifier before it, a resonance and a sensor after it."""
+    options (codegen/science/plant.py) an amplifier before it, a resonance and a sensor after it."""
 
     def __init__(self, cfg: Config, model: HemModel | None = None):
         self.model = model if model is not None else plant_model(cfg)

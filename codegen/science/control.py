@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from .config import Config
+from ..config import Config
 from .inverse import BisectionInverse, HemPeriod, PeriodModel
 from .model import PhaseFractions, inverse_model
 
@@ -217,8 +217,8 @@ class ReferenceController:
         self.state: PhaseFractions = self.model.initial_state()
         self.law_state = LawState()
         if self.params.law == "pi":
-            from .config import dac_code_range, dac_field, dac_step
-            from .tables import reference_offset
+            from ..config import dac_code_range, dac_field, dac_step
+            from ..tables import reference_offset
             # the core's search range (its top a whole number of map cells), or the config's
             t = getattr(self.model, "t", None)
             self.code_range = (t.code_lo, t.code_hi) if t is not None else dac_code_range(cfg)

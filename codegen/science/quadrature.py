@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Densities, Quadrature
+from ..config import Densities, Quadrature
 
 
 @dataclass(frozen=True)

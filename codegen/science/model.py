@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config, Densities, Material, Poling
+from ..config import Config, Densities, Material, Poling
 from .quadrature import Nodes, build_nodes
 
 # Orientation pairs whose rates enter (1): (from, to) with indices + = 0, - = 1, 90 = 2.

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config
+from ..config import Config
 from .model import plant_model
 
 DEFAULT_COUNTS = (4, 8, 12, 16, 20, 24, 32, 40, 48, 64)

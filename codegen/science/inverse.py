@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from .config import Config, dac_code_range, dac_field
+from ..config import Config, dac_code_range, dac_field
 from .model import HemModel, PhaseFractions, prepared_state
 
 
