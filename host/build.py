@@ -89,7 +89,7 @@ def build_inputs() -> list[Path]:
     the tables are computed), the firmware sources and the board profiles (with host/boards.py,
     which turns them into make variables)."""
     codegen = render.TEMPLATES.parent
-    return sorted(list(render.TEMPLATES.glob("*.j2")) + list(codegen.glob("*.py"))
+    return sorted(list(render.TEMPLATES.glob("*.j2")) + list(codegen.rglob("*.py"))
                   + list(FIRMWARE_DIR.rglob("*.[ch]")) + list(FIRMWARE_DIR.rglob("profiles/*.toml"))
                   + [Path(__file__).with_name("boards.py")]
                   + list(FIRMWARE_DIR.rglob("Makefile")) + list(FIRMWARE_DIR.rglob("*.ld")))

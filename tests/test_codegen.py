@@ -318,7 +318,7 @@ def test_float_against_double(tmp_path):
 
 
 def test_build_cache_key_covers_the_generator(tmp_path, monkeypatch):
-    """A change in how the tables are computed (codegen/*.py) gives another build directory."""
+    """A change in how the tables are computed (codegen/**/*.py) gives another build directory."""
     from hemsmc.host import build as build_mod
     names = {p.name for p in build_mod.build_inputs()}
     assert {"tables.py", "render.py", "model.py", "hemsmc_core.c.j2", "main.c", "boards.py", "netduinoplus2.toml"} <= names
