@@ -313,6 +313,10 @@ def cmd_calibrate(args) -> int:
     return 0 if result["converged"] else 1
 
 
+# the experiment's comparison section: base config and compare spec (shipped names)
+DEFAULT_COMPARE = ("fast12_case1", "compare_short")
+
+
 def cmd_experiment(args) -> int:
     from .experiment import run_experiment
     cases = {}
@@ -324,9 +328,15 @@ def cmd_experiment(args) -> int:
     from .engines import ENGINES
     out = Path(args.out)
     hashes = {name: config_mod.load(path, args.set).hash() for name, path in cases.items()}
+    compare = None
+    if not args.no_compare:
+        from .experiment import CompareStep
+        compare = CompareStep(config_mod.resolve(args.compare_config),
+                              config_mod.resolve(args.compare_spec, "--compare-spec"), args.workers)
+        hashes["compare"] = config_mod.load(compare.base, args.set).hash()
     with _claim(args, hashes):
         run_experiment(cases, out, ENGINES[args.engine](), floor_bits=tuple(args.bits), overrides=args.set,
-                       html=not args.no_html)
+                       html=not args.no_html, compare=compare)
     print(f"report: {out / 'summary.md'}" + ("" if args.no_html else f" (one file to share: {out / 'summary.html'})")
           + f"; numbers: {out / 'summary.json'}; README tables: {out / 'results.md'}")
     return 0
@@ -512,6 +522,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value in every case's config")
     p.add_argument("--no-html", action="store_true", help="skip summary.html (the report with figures inlined)")
+    p.add_argument("--compare-config", default=DEFAULT_COMPARE[0],
+                   help=f"base config of the comparison section (default {DEFAULT_COMPARE[0]})")
+    p.add_argument("--compare-spec", default=DEFAULT_COMPARE[1],
+                   help=f"compare spec of the comparison section (default {DEFAULT_COMPARE[1]}: four laws x "
+                        f"four references at 10 kHz, two tunes)")
+    p.add_argument("--workers", type=int, default=2, help="dask workers of the comparison (default 2)")
+    p.add_argument("--no-compare", action="store_true", help="skip the comparison section")
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("configs", help="list the shipped configs, or copy one out for editing")

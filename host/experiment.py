@@ -7,6 +7,10 @@
 3. The DAC floor: the first case's sampled loop with the discrete law for each
    variant of FLOOR_STUDY (DAC widths m, ...), against half a DAC level and half
    a period of reference motion.
+4. Against the baselines (CompareStep): a short `hemsmc compare` (the command
+   line's default: configs/compare_short.toml on fast12_case1, the discrete SMC,
+   a tuned PI, the inverse alone and the inverse under a tuned PI, on four
+   references) into compare/, its table quoted in the report.
 
 Every run writes its own directory (log.csv, metrics.json, figures); a run asked
 for twice (the floor at the config's m is the first case's discrete run) is
@@ -38,6 +42,15 @@ ROW_KEYS = ("case", "engine", "scheme", "law", "dac_bits", "control_rate_hz", "e
             "core_n_EI", "max_rel_err_settled", "rms_rel_err", "max_abs_inv_err_settled", "max_abs_err_settled",
             "e_max_bound_held", "inv_err_bound_ratio", "settle_time", "fixed_point_cycles",
             "fixed_point_cap_hits", "control_updates", "wall_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareStep:
+    """The experiment's comparison: `hemsmc compare --config base --spec spec --workers workers` into
+    OUT/compare (native runs, whatever the experiment's engine; --set applies to its base too)."""
+    base: Path
+    spec: Path
+    workers: int = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,20 +91,20 @@ def predicted_floor(cfg: Config) -> float:
 def run_experiment(case_configs: dict[str, Path], out: Path, engine,
                    floor_bits=(6, 8, 10, 12), overrides: list[str] | None = None,
                    report: Callable[[str], None] = print, floor: list[FloorVariant] | None = None,
-                   html: bool = True) -> dict:
+                   html: bool = True, compare: CompareStep | None = None) -> dict:
     out = Path(out)
     variants = floor if floor is not None else floor_study(floor_bits)
-    _check_inputs(case_configs, out, variants, overrides)
+    _check_inputs(case_configs, out, variants, overrides, compare)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"engine": engine.name, "cases": {}, "runs": {}, "calibration": {}, "floor": []}
     try:
-        return _experiment(summary, case_configs, out, engine, variants, overrides, report, html)
+        return _experiment(summary, case_configs, out, engine, variants, overrides, report, html, compare)
     except (KeyboardInterrupt, Terminated) as exc:
         exc.add_note(f"no report written; runs finished in {out}: {', '.join(summary['runs']) or 'none'}")
         raise
 
 
-def _experiment(summary, case_configs, out, engine, variants, overrides, report, html) -> dict:
+def _experiment(summary, case_configs, out, engine, variants, overrides, report, html, compare) -> dict:
     done: dict[tuple, str] = {}          # run identity -> directory name of the run computed for it
 
     def record(name: str, cfg: Config, scheme: str, case: str, part: str = "cases", heading: str = "") -> str:
@@ -142,6 +155,9 @@ def _experiment(summary, case_configs, out, engine, variants, overrides, report,
         report(f"   max|eps - eps_d| settled = {row['max_abs_err_settled']:.3g} against the floor "
                f"{row['floor']:.3g} (x{row['ratio_to_floor']:.2f})")
 
+    if compare is not None:
+        summary["compare"] = _compare(compare, overrides, out / "compare", report)
+
     with phase("overview figures and report"):
         summary["overview"] = overview.draw(summary, out)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -151,6 +167,33 @@ def _experiment(summary, case_configs, out, engine, variants, overrides, report,
             (out / "summary.html").write_text(doc.html(out))
         (out / "results.md").write_text(readme.tables(summary, readme.out_label(out)))
     return summary
+
+
+def _compare(step: CompareStep, overrides, out: Path, report) -> dict:
+    """Run the comparison into `out`; returns what the report quotes (tables, standing against the PI,
+    tuned gains, the directory relative to the experiment's)."""
+    import io
+    from hemsmc.codegen import config as C
+    from .sweep import compare as CP
+    from .sweep import compare_report as CR
+    report(f"== comparison: {_config_label(step.base)} with spec {_config_label(step.spec)} "
+           f"(hemsmc compare, {step.workers} worker(s)) -> {out.name}/")
+    lines = io.StringIO()
+    counts = CP.run_compare(step.base, overrides, step.spec, out, workers=step.workers, stream=lines)
+    for line in lines.getvalue().splitlines():
+        report("   " + line)
+    base_raw = C.to_dict(load(step.base, overrides))
+    spec = CP.load(step.spec, base_raw)
+    tuned = json.loads((out / "compare.json").read_text())["tuned"]
+    by = CR.cells(out)
+    lo, hi, stand = CR.against_pi(by, base_raw, spec)
+    first_plant = next(iter(spec.plants))
+    report(f"   {counts['ok']} runs ok, {counts['failed']} failed"
+           + "".join(f"; {s['reference']}: {s['law']} {100 * s['rms']:.3f} % rms against the PI's "
+                     f"{100 * s['pi_rms']:.3f} % (x{s['ratio']:.2f})" for s in stand if s["plant"] == first_plant))
+    return dict(base=_config_label(step.base), spec=_config_label(step.spec), dir=out.name, counts=counts,
+                tables=CR.tables(by, spec), against_pi=stand, lowest_rate=lo, highest_rate=hi, tuned=tuned,
+                figures=[p.name for p in sorted(out.glob("compare_*.png"))])
 
 
 def _floor_config(base: Config, variant: FloorVariant) -> Config:
@@ -166,9 +209,11 @@ def _floor_config(base: Config, variant: FloorVariant) -> Config:
     return cfg
 
 
-def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[FloorVariant], overrides) -> None:
+def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[FloorVariant], overrides,
+                  compare: CompareStep | None = None) -> None:
     """Everything the experiment will run, validated before the first run: the output directory,
-    each case's config, each floor variant (ConfigError naming the variant)."""
+    each case's config, each floor variant (ConfigError naming the variant), the comparison's base
+    config and spec."""
     check_out_dir(out)
     if not case_configs:
         raise ConfigError("experiment: no case to run")
@@ -180,6 +225,12 @@ def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[Floor
             _floor_config(base, variant)
         except (ConfigError, TypeError) as exc:
             raise ConfigError(f"floor {variant.label} ({variant.name}): {exc}") from None
+    if compare is not None:
+        from hemsmc.codegen import config as C
+        from .sweep import compare as CP
+        if compare.workers < 1:
+            raise ConfigError(f"experiment --workers {compare.workers}: must be >= 1")
+        CP.load(compare.spec, C.to_dict(load(compare.base, overrides)))
 
 
 def _config_label(path) -> str:

@@ -12,7 +12,8 @@ import pytest
 matplotlib.use("Agg")
 
 from hemsmc.host.engines import ReferenceEngine  # noqa: E402
-from hemsmc.host.experiment import run_experiment  # noqa: E402
+from hemsmc.host.experiment import CompareStep, run_experiment  # noqa: E402
+from hemsmc.host.sweep.run import read_results  # noqa: E402
 from hemsmc.host.log import read_log, read_metrics  # noqa: E402
 from hemsmc.host.plots import FIGURES, figures  # noqa: E402
 from hemsmc.host.report import overview, readme  # noqa: E402
@@ -20,6 +21,22 @@ from hemsmc.host.run import run_to_dir  # noqa: E402
 from helpers import CASE1, CASE2, ROOT, load  # noqa: E402
 
 SHORT = ["simulation.steps=1100"]          # 0.11 s: past the settle time, short enough for a test
+# the comparison section's spec: two laws (the PI's gain given, not tuned) on two references
+COMPARE_SPEC = """
+[laws.smc]
+"controller.law" = "discrete"
+[laws.pi]
+"controller.law" = "pi"
+"controller.ki" = 300.0
+[references.sine]
+"reference.frequency" = 10.0
+[references.steps]
+"reference.kind" = "steps"
+"reference.levels" = [2.4e-4, 3.6e-4]
+"reference.dwell" = 0.025
+[rates."1 kHz"]
+[plants.ideal]
+"""
 
 
 class CountingEngine(ReferenceEngine):
@@ -36,9 +53,12 @@ class CountingEngine(ReferenceEngine):
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
     out = tmp_path_factory.mktemp("experiment") / "exp"
+    spec = out.parent / "compare_spec.toml"
+    spec.write_text(COMPARE_SPEC)
     events = []
     summary = run_experiment({"case1": CASE1}, out, CountingEngine(events), floor_bits=(6, 8),
-                             overrides=SHORT, report=events.append)
+                             overrides=SHORT, report=events.append,
+                             compare=CompareStep(ROOT / "configs" / "sampled_case1.toml", spec, workers=1))
     return out, summary, events
 
 
@@ -57,6 +77,32 @@ def test_one_run_per_config_and_headings_before_their_runs(experiment):
     assert "not computed again" in next(e for e in events if e.startswith("== floor m = 8"))
     # run and calibration lines give percentages as percentages
     assert all(re.search(r"max rel err settled \d+\.\d\d %", e) for e in events if "max rel err" in e)
+
+
+def test_the_comparison_section_quotes_the_compare_run(experiment):
+    out, summary, events = experiment
+    comp = summary["compare"]
+    rows = read_results(out / "compare" / "results.csv")
+    assert comp["counts"] == dict(ok=4, failed=0, ran=4) and len(rows) == 4
+    assert any(e.startswith("== comparison: sampled_case1 with spec") for e in events)
+    [(title, header, table)] = comp["tables"]
+    assert title == "1 kHz · plant ideal" and header == ["law", "sine", "steps"]
+    by = {(r["law"], r["reference"]): r for r in rows.values()}
+    for law, *cells in table:
+        for ref, cell in zip(header[1:], cells):
+            r = by[(law, ref)]
+            assert cell == f"{100 * float(r['rms_range_err_settled']):.3f} / {100 * float(r['max_range_err_settled']):.3f}"
+    # one rate: the SMC against the PI at the same rate, the ratio of their rms errors
+    assert [s["reference"] for s in comp["against_pi"]] == ["sine", "steps"]
+    for s in comp["against_pi"]:
+        assert s["law"] == "smc" and s["rms"] == pytest.approx(float(by[("smc", s["reference"])]["rms_range_err_settled"]))
+        assert s["ratio"] == pytest.approx(s["rms"] / float(by[("pi", s["reference"])]["rms_range_err_settled"]))
+    md = (out / "summary.md").read_text()
+    section = md[md.index('<a id="compare"></a>Against the baselines'):md.index('<a id="runs"></a>Runs')]
+    assert "(compare/summary.md)" in section and (out / "compare" / "summary.md").exists()
+    assert "| smc | " + " | ".join(table[0][1:]) + " |" in section
+    for fig in comp["figures"]:
+        assert f"(compare/{fig})" in section and (out / "compare" / fig).stat().st_size > 1000
 
 
 def test_summary_reads_as_a_report(experiment):

@@ -251,6 +251,25 @@ def document(summary: dict, out: Path) -> Doc:
                     sci(r["floor"]), f"{r['ratio_to_floor']:.2f}", percent(r["max_rel_err_settled"]),
                     percent(r["rms_rel_err"])] for r in floor])
 
+    comp = summary.get("compare")
+    if comp:
+        doc.h(2, "Against the baselines", "compare")
+        doc.p(f"`hemsmc compare --config {comp['base']} --spec {comp['spec']}` (native runs; the PI gains tuned "
+              f"by `hemsmc tune` on the base reference, robust to the loop's gain ±30 %). Settled tracking "
+              f"error in % of the reference's range, **rms / max**; a loop that did not hold is flagged. "
+              f"The full report: [{comp['dir']}/summary.md]({comp['dir']}/summary.md); a lab's bar, a PI at "
+              f"20 kHz with sensor noise and a stage resonance, is `configs/compare_case1.toml`.")
+        for title, header, rows in comp["tables"]:
+            doc.p(f"*{title}*")
+            doc.table(header, rows)
+        if comp["against_pi"]:
+            doc.table(["plant", "reference", f"best hemsmc law ({comp['lowest_rate']})", "its rms %",
+                       f"tuned PI rms % ({comp['highest_rate']})", "ratio"],
+                      [[s["plant"], s["reference"], s["law"], f"{100 * s['rms']:.3f}", f"{100 * s['pi_rms']:.3f}",
+                        f"{s['ratio']:.2f}"] for s in comp["against_pi"]])
+        for fig in comp["figures"]:
+            doc.img(f"{comp['dir']}/{fig}", fig.removesuffix(".png").replace("_", " "))
+
     doc.h(2, "Runs", "runs")
     for name, r in runs.items():
         doc.h(3, name, name)

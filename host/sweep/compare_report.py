@@ -58,46 +58,68 @@ def law_kind(base_raw: dict, spec, law: str) -> str:
     return C.from_dict(spec.raw_of(base_raw, law, None, rate, plant)).controller.law
 
 
-def write_compare_report(out: Path, base_raw: dict, spec, traces: bool = True) -> Path:
-    out = Path(out)
-    rows = read_results(out / "results.csv")
-    by = {tuple(r[k] for k in ("law", "reference", "rate", "plant")): r for r in rows.values()}
-    laws, refs, rates, plants = list(spec.laws), list(spec.references), list(spec.rates), list(spec.plants)
-    L = ["# Comparison of controllers", "",
-         "Settled tracking error in % of the reference's range (peak to peak): **rms / max**. "
-         "UNSTABLE: a settled rms error above half the range, an error of twice the range, or no finite error; "
-         "SATURATED: the output sat at an end of its range for more than 1 % of the settled run.", ""]
-    for rate in rates:
-        for plant in plants:
-            L += [f"## {rate} · plant {plant}", "", "| law | " + " | ".join(refs) + " |",
-                  "|---|" + "---|" * len(refs)]
-            for law in laws:
-                L.append(f"| {law} | " + " | ".join(cell_text(by.get((law, ref, rate, plant))) for ref in refs) + " |")
-            L.append("")
+def cells(out: Path) -> dict:
+    """The rows of DIR/results.csv by (law, reference, rate, plant)."""
+    rows = read_results(Path(out) / "results.csv")
+    return {tuple(r[k] for k in ("law", "reference", "rate", "plant")): r for r in rows.values()}
+
+
+def tables(by: dict, spec) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The comparison's tables, one per rate and plant: (title, header, rows: law, then a cell per
+    reference)."""
+    refs = list(spec.references)
+    return [(f"{rate} · plant {plant}", ["law"] + refs,
+             [[law] + [cell_text(by.get((law, ref, rate, plant))) for ref in refs] for law in spec.laws])
+            for rate in spec.rates for plant in spec.plants]
+
+
+def _held(by: dict, key) -> bool:
+    return key in by and by[key]["status"] == "ok" and by[key].get("loop_status") == "ok"
+
+
+def against_pi(by: dict, base_raw: dict, spec) -> tuple[str, str, list[dict]]:
+    """Where hemsmc stands against a lab's PI: per plant and reference, the best inverse-based law at the
+    lowest rate against the tuned PI at the highest (the same rate when the spec has one). Returns
+    (lowest rate, highest rate, rows); no rows without both kinds of law."""
+    laws, rates, plants = list(spec.laws), list(spec.rates), list(spec.plants)
     kinds = {law: law_kind(base_raw, spec, law) for law in laws}
     ours = [law for law in laws if kinds[law] in INVERSE_LAWS]
     pis = [law for law in laws if kinds[law] == "pi"]
+    hz = {r: control_rate(base_raw, spec, r, plants[0]) for r in rates}
+    lo, hi = min(rates, key=hz.get), max(rates, key=hz.get)
     stand = []
-    if ours and pis and len(rates) > 1:
-        lo, hi = min(rates, key=lambda r: control_rate(base_raw, spec, r, plants[0])), \
-            max(rates, key=lambda r: control_rate(base_raw, spec, r, plants[0]))
+    for plant in plants:
+        for ref in spec.references:
+            mine = [(_f(by[(law, ref, lo, plant)]["rms_range_err_settled"]), law) for law in ours
+                    if _held(by, (law, ref, lo, plant))]
+            theirs = [_f(by[(law, ref, hi, plant)]["rms_range_err_settled"]) for law in pis
+                      if _held(by, (law, ref, hi, plant))]
+            if mine and theirs:
+                rms, law = min(mine)
+                stand.append(dict(plant=plant, reference=ref, law=law, rms=rms, pi_rms=min(theirs),
+                                  ratio=rms / min(theirs)))
+    return lo, hi, stand
+
+
+HOLD_TEXT = ("Settled tracking error in % of the reference's range (peak to peak): **rms / max**. "
+             "UNSTABLE: a settled rms error above half the range, an error of twice the range, or no finite "
+             "error; SATURATED: the output sat at an end of its range for more than 1 % of the settled run.")
+
+
+def write_compare_report(out: Path, base_raw: dict, spec, traces: bool = True) -> Path:
+    out = Path(out)
+    by = cells(out)
+    laws, refs, rates, plants = list(spec.laws), list(spec.references), list(spec.rates), list(spec.plants)
+    L = ["# Comparison of controllers", "", HOLD_TEXT, ""]
+    for title, header, rows in tables(by, spec):
+        L += [f"## {title}", "", "| " + " | ".join(header) + " |", "|---|" + "---|" * (len(header) - 1)]
+        L += ["| " + " | ".join(row) + " |" for row in rows] + [""]
+    lo, hi, stand = against_pi(by, base_raw, spec)
+    if stand:
         L += [f"## Against a lab's PI: the best hemsmc law at {lo} against the tuned PI at {hi}", "",
               "| plant | reference | best hemsmc law | its rms % | PI rms % | ratio |", "|---|---|---|---|---|---|"]
-        for plant in plants:
-            for ref in refs:
-                mine = [(_f(by[(law, ref, lo, plant)]["rms_range_err_settled"]), law) for law in ours
-                        if (law, ref, lo, plant) in by and by[(law, ref, lo, plant)]["status"] == "ok"
-                        and by[(law, ref, lo, plant)].get("loop_status") == "ok"]
-                theirs = [_f(by[(law, ref, hi, plant)]["rms_range_err_settled"]) for law in pis
-                          if (law, ref, hi, plant) in by and by[(law, ref, hi, plant)]["status"] == "ok"
-                          and by[(law, ref, hi, plant)].get("loop_status") == "ok"]
-                if mine and theirs:
-                    rms, law = min(mine)
-                    ratio = rms / min(theirs)
-                    stand.append(dict(plant=plant, reference=ref, law=law, rms=rms, pi_rms=min(theirs), ratio=ratio))
-                    L.append(f"| {plant} | {ref} | {law} | {100 * rms:.3f} | {100 * min(theirs):.3f} | "
-                             f"{ratio:.2f} |")
-        L.append("")
+        L += [f"| {s['plant']} | {s['reference']} | {s['law']} | {100 * s['rms']:.3f} | {100 * s['pi_rms']:.3f} | "
+              f"{s['ratio']:.2f} |" for s in stand] + [""]
     if spec.tuned:
         L += ["## Tuned gains (hemsmc tune, on the base reference, robust to the loop gain ±30 %)", "",
               "| rate | plant | law | kp | ki (1/s) |", "|---|---|---|---|---|"]
@@ -110,12 +132,13 @@ def write_compare_report(out: Path, base_raw: dict, spec, traces: bool = True) -
     if traces:
         figures.append(_traces(out, base_raw, spec, laws, refs, rates[0], plants[0]))
     L += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures] + [""]
-    failed = [r for r in rows.values() if r["status"] != "ok"]
+    failed = [r for r in by.values() if r["status"] != "ok"]
     if failed:
         L += ["## Failed runs", "", "| law | reference | rate | plant | error |", "|---|---|---|---|---|"]
         L += [f"| {r['law']} | {r['reference']} | {r['rate']} | {r['plant']} | {r['error']} |" for r in failed]
     (out / "summary.md").write_text("\n".join(L) + "\n")
-    (out / "compare.json").write_text(json.dumps(dict(against_pi=stand, tuned=spec.tuned,
+    (out / "compare.json").write_text(json.dumps(dict(against_pi=stand, lowest_rate=lo, highest_rate=hi,
+                                                      tuned=spec.tuned,
                                                       cells={"|".join(k): {m: by[k].get(m) for m in spec.metrics}
                                                              for k in by}), indent=2) + "\n")
     return out / "summary.md"
