@@ -247,6 +247,9 @@ class Realtime:
     reference_step: int = _num(1, 10_000, integer=True, unit="periods")
     # entries of the target's wave table (RT_TABLE, played looped by --reference target): 0 = none
     table: int = _num(0, 8192, integer=True, unit="entries")
+    # an excitation run (open loop, identify): the largest field rate it may command; 0 = the DAC's
+    # range the only limit. The target refuses a table with a faster step (RT_ACK LIMIT).
+    field_rate_max: float = _num(0.0, 1e15, unit="V/m/s", default=0.0)
 
 
 @dataclass(frozen=True)

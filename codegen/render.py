@@ -132,7 +132,7 @@ def realtime_context(cfg: Config) -> dict:
                 underrun_safe=int(rt.underrun == "safe"), link_loss_safe=int(rt.link_loss == "safe"),
                 source_target=int(rt.reference == "target"), adc_bits=s.adc_bits, gain=s.gain, offset=s.offset,
                 ref_offset=r.offset, ref_amplitude=r.amplitude, ref_omega=2 * math.pi * r.frequency,
-                ref_step=r.frequency * period)
+                ref_step=r.frequency * period, field_step_max=rt.field_rate_max * period)
 
 
 def target_sine(cfg: Config):

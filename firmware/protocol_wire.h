@@ -59,10 +59,15 @@
 
 /* real-time mode: RT_START's ref_step bound, RT_ACK status, RT_REPORT state and reason, RT_ROW flags */
 #define HEMSMC_RT_REF_STEP_MAX 10000u
+#define HEMSMC_RT_SRC_STREAM 0
+#define HEMSMC_RT_SRC_TARGET 1
+#define HEMSMC_RT_SRC_TABLE 2
+#define HEMSMC_RT_SRC_EXCITE 3
 #define HEMSMC_RT_OK 0   /* ok */
 #define HEMSMC_RT_BUSY 1   /* busy (a run is on) */
 #define HEMSMC_RT_BAD 2   /* bad source or period */
 #define HEMSMC_RT_DRAINING 3   /* the last run's telemetry and report are still going out */
+#define HEMSMC_RT_LIMIT 4   /* an excitation field beyond the inverse's search range, or a step faster than realtime.field_rate_max */
 #define HEMSMC_RT_IDLE 0
 #define HEMSMC_RT_ARMED 1
 #define HEMSMC_RT_RUNNING 2

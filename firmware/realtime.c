@@ -91,9 +91,13 @@ typedef struct {
 } rt_row;
 
 #define NO_PERIOD 0xFFFFFFFFu   /* an empty slot (a run has fewer periods: k < periods_wanted) */
-#define SOURCE_STREAM 0
-#define SOURCE_TARGET 1         /* the config's sine, generated here */
-#define SOURCE_TABLE 2          /* the wave table uploaded before the run (RT_TABLE), looped */
+/* the reference's sources (RT_START source, protocol_wire.h): streamed; the config's sine, generated
+ * here; the wave table uploaded before the run (RT_TABLE), looped; an excitation, open loop: the wave
+ * table's entries are fields (V/m), linear between entries, the nearest DAC code each period */
+#define SOURCE_STREAM HEMSMC_RT_SRC_STREAM
+#define SOURCE_TARGET HEMSMC_RT_SRC_TARGET
+#define SOURCE_TABLE HEMSMC_RT_SRC_TABLE
+#define SOURCE_EXCITE HEMSMC_RT_SRC_EXCITE
 #ifndef HEMSMC_RT_TABLE_SIZE
 #define HEMSMC_RT_TABLE_SIZE 0
 #endif
@@ -292,6 +296,43 @@ static int reference(uint32_t period, hemsmc_real *ref, hemsmc_real *ref_dot)
     }
 }
 
+/* An excitation's code for period k: the field linear between the table's entries (looped), the
+ * nearest DAC code, within the inverse's search range (the fields were checked against it at
+ * RT_START: the codes the controller itself may give, and those a virtual actuator has maps for). */
+static uint16_t excitation_code(uint32_t period, hemsmc_real *field)
+{
+    const uint32_t j = (period / ref_step) % table_len, at = period % ref_step;
+    const hemsmc_real a = table[j].ref, b = table[(j + 1) % table_len].ref;
+    const hemsmc_real e = a + (b - a) * ((hemsmc_real)at / (hemsmc_real)ref_step);
+    hemsmc_real c = (e - HEMSMC_RT_FIELD_MIN) / HEMSMC_RT_DAC_STEP + (hemsmc_real)0.5;
+    if (!(c >= (hemsmc_real)HEMSMC_CODE_LO))
+        c = (hemsmc_real)HEMSMC_CODE_LO;
+    if (c > (hemsmc_real)HEMSMC_CODE_HI)
+        c = (hemsmc_real)HEMSMC_CODE_HI;
+    *field = e;
+    return (uint16_t)c;
+}
+
+/* 1 when the first n entries of the table are fields an excitation may play: each within the fields
+ * of the inverse's search range (codes HEMSMC_CODE_LO .. HEMSMC_CODE_HI, half a level either side),
+ * each step to the next (the last to the first: it loops) within HEMSMC_RT_FIELD_STEP_MAX per period,
+ * over `step` periods */
+static int excitation_ok(uint32_t n, uint32_t step)
+{
+    const hemsmc_real lo = HEMSMC_RT_FIELD_MIN + ((hemsmc_real)HEMSMC_CODE_LO - (hemsmc_real)0.5) * HEMSMC_RT_DAC_STEP;
+    const hemsmc_real hi = HEMSMC_RT_FIELD_MIN + ((hemsmc_real)HEMSMC_CODE_HI + (hemsmc_real)0.5) * HEMSMC_RT_DAC_STEP;
+    const hemsmc_real bound = HEMSMC_RT_FIELD_STEP_MAX * (hemsmc_real)step;
+    uint32_t i;
+    for (i = 0; i < n; ++i) {
+        const hemsmc_real e = table[i].ref, d = table[(i + 1) % n].ref - e;
+        if (!(e >= lo && e <= hi))
+            return 0;                    /* NaN too */
+        if (HEMSMC_RT_FIELD_STEP_MAX > 0 && !(d <= bound && -d <= bound))
+            return 0;
+    }
+    return 1;
+}
+
 /* the samples there are ahead of the period the tick takes next */
 static uint32_t ref_level(void)
 {
@@ -354,7 +395,12 @@ void hemsmc_control_tick(void)
         flags |= HEMSMC_RT_F_SENSOR_SAT;
     eps = HEMSMC_SENSOR_OFFSET + HEMSMC_SENSOR_GAIN * (hemsmc_real)counts;
     o.u = o.s = (hemsmc_real)NAN;
-    if (skip) {
+    if (source == SOURCE_EXCITE) {       /* open loop: no reference, no update; ref logs the field */
+        skip = 0;
+        code = excitation_code(k, &ref);
+        safe = code == HEMSMC_SAFE_CODE;
+        hemsmc_dac_write(code);
+    } else if (skip) {
         skip = 0;
         n_skipped++;
         flags |= HEMSMC_RT_F_SKIPPED | HEMSMC_RT_F_OVERRUN;
@@ -461,10 +507,14 @@ static int start(uint8_t seq, const uint8_t *body, size_t len)
     period_us = hemsmc_get_u32(body + HEMSMC_RT_START_AT_PERIOD_US);
     step = hemsmc_get_u16(body + HEMSMC_RT_START_AT_REF_STEP);
     len_wanted = hemsmc_get_u16(body + HEMSMC_RT_START_AT_TABLE_LEN);
-    if (body[HEMSMC_RT_START_AT_SOURCE] > SOURCE_TABLE || (period_us && (period_us < 10 || 1000000u % period_us))
+    if (body[HEMSMC_RT_START_AT_SOURCE] > SOURCE_EXCITE || (period_us && (period_us < 10 || 1000000u % period_us))
         || step < 1 || step > HEMSMC_RT_REF_STEP_MAX
-        || (body[HEMSMC_RT_START_AT_SOURCE] == SOURCE_TABLE && (len_wanted < 2 || len_wanted > table_loaded))) {
+        || (body[HEMSMC_RT_START_AT_SOURCE] >= SOURCE_TABLE && (len_wanted < 2 || len_wanted > table_loaded))) {
         ack(seq, HEMSMC_RT_BAD);
+        return 0;
+    }
+    if (body[HEMSMC_RT_START_AT_SOURCE] == SOURCE_EXCITE && !excitation_ok(len_wanted, step)) {
+        ack(seq, HEMSMC_RT_LIMIT);
         return 0;
     }
     if (draining()) {                 /* the last run's end report is never lost to a new run */

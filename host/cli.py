@@ -197,6 +197,26 @@ def cmd_stream(args) -> int:
     return 1 if faults else 0
 
 
+def cmd_identify(args) -> int:
+    from .fit import FitInputError
+    from .identify import identify, load_excitation
+    from .stream.run import StreamUsageError
+    mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
+    cfg = _load(args)
+    excitation = load_excitation(Path(args.excitation) if args.excitation else None)
+    with _claim(args, cfg.hash()) as claim:
+        try:
+            summary = identify(cfg, Path(args.out), mode, args.port, excitation, args.fit, args.verify,
+                               nodes=args.nodes, wrap=_fault_wrapper(args))
+        except (StreamUsageError, FitInputError) as exc:
+            raise UsageError(str(exc)) from None
+        print("fitted: " + ", ".join(f"{k} = {v:.6g}" for k, v in summary["fit"]["values"].items())
+              + (f"; poorly determined: {', '.join(summary['fit']['poorly_determined'])}"
+                 if summary["fit"]["poorly_determined"] else "; every key determined"))
+        print(claim.wrote_line())
+    return 0
+
+
 FORWARD_COLUMNS = ("t", "E", "eps_mat", "P")
 
 
@@ -414,6 +434,21 @@ def _add_compare_parser(sub) -> None:
     p.set_defaults(func=cmd_compare)
 
 
+def _add_identify_parser(sub) -> None:
+    from .identify import DEFAULT_KEYS
+    p = sub.add_parser("identify", help="excite the actuator open loop through the firmware, record its loops, "
+                                        "fit -> loops.csv, fitted.toml, fit_report.json (--verify: both closed loops)")
+    _add_config(p)
+    _add_out(p)
+    _add_link(p, "build the MCU image (its virtual actuator the plant) and run it on QEMU")
+    p.add_argument("--excitation", metavar="SPEC.toml", help="[excitation] frequencies, cycles, decay, center, "
+                   "amplitude, step (default: 10 and 2 Hz, 3 cycles each, from 95 %% of the DAC's range to 30 %%)")
+    p.add_argument("--fit", default=DEFAULT_KEYS, metavar="KEY[,KEY...]", help=f"keys to fit (default {DEFAULT_KEYS})")
+    p.add_argument("--nodes", metavar="FcxEI", help="quadrature of the fit (default 16x16), as hemsmc fit")
+    p.add_argument("--verify", action="store_true", help="then the closed loop with the start and the fitted config")
+    p.set_defaults(func=cmd_identify)
+
+
 def _add_tune_parser(sub) -> None:
     p = sub.add_parser("tune", help="tune a PI baseline's gains on the config's reference (robust to the "
                                     "loop's gain +-30 %%) -> tuned.toml, tune_report.json")
@@ -548,6 +583,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                         "(or of another command's outputs, removing those)")
     p.set_defaults(func=cmd_sweep)
     _add_tune_parser(sub)
+    _add_identify_parser(sub)
     _add_compare_parser(sub)
     return parser
 

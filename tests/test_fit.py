@@ -32,11 +32,16 @@ def test_batch_model_is_the_hem_model_for_each_set():
     t, E = excitation(200)
     steps = np.diff(np.concatenate([[0.0], t]))
     out = BatchModel([a, b], 8, 8).run(E, steps)
+    sub = BatchModel([a, b], 8, 8).run(E, steps, max_step=a.simulation.h)
     for s, cfg in enumerate((a, b)):
         model = plant_model(cfg)
         expect, _ = model.forward_outputs(E, steps, prepared_state(model, cfg))
+        fine, _ = model.forward_outputs(E, steps, prepared_state(model, cfg), max_step=cfg.simulation.h)
         for c in ("eps_mat", "P"):
             np.testing.assert_allclose(out[c][s], expect[c], rtol=1e-11, atol=0)
+            np.testing.assert_allclose(sub[c][s], fine[c], rtol=1e-11, atol=1e-12 * np.ptp(fine[c]))
+        # the samples are longer than h: the substeps are another integration
+        assert np.max(np.abs(fine["eps_mat"] - expect["eps_mat"])) > 1e-3 * np.ptp(expect["eps_mat"])
     c2 = load(CASE2, *SMALL)
     inv = BatchModel([c2], 8, 8, "inverse").run(E, steps)
     model = inverse_model(c2)

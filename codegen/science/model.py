@@ -163,22 +163,34 @@ class HemModel:
         out, state = self.forward_outputs(fields, h, state, ("eps_mat",))
         return out["eps_mat"], state
 
-    def forward_outputs(self, fields, h, state: PhaseFractions,
-                        outputs=OUTPUTS) -> tuple[dict, PhaseFractions]:
+    def forward_outputs(self, fields, h, state: PhaseFractions, outputs=OUTPUTS,
+                        max_step: float | None = None) -> tuple[dict, PhaseFractions]:
         """The outputs asked for ("eps_mat", "P") after each step of a field sequence, one implicit Euler
-        step per value; h is one step size or one per value (non-uniform sampling)."""
+        step per value (or substeps(h, max_step) of equal length); h is one step size or one per value
+        (non-uniform sampling)."""
         for name in outputs:
             if name not in OUTPUTS:
                 raise ValueError(f"unknown output {name!r}; allowed: {', '.join(OUTPUTS)}")
         fields = np.asarray(fields, dtype=float)
         steps = np.broadcast_to(np.asarray(h, dtype=float), fields.shape)
+        sub = substeps(steps, max_step).tolist()
         coeffs = {"eps_mat": self.strain_k, "P": self.polarization_k}
         out = {name: np.empty(len(fields)) for name in outputs}
         for k, (E, hk) in enumerate(zip(fields.tolist(), steps.tolist())):
-            state = self.step(state, E, hk)
+            for _ in range(sub[k]):
+                state = self.step(state, E, hk / sub[k])
             for name in outputs:
                 out[name][k] = strain_from_fractions(coeffs[name], self.nodes.weight, state, E)
         return out, state
+
+
+def substeps(steps, max_step: float | None) -> np.ndarray:
+    """Equal substeps of each step so that none is longer than max_step (1 each without it): how a
+    sample held over a longer step is integrated (the fit's data, once a control period)."""
+    steps = np.asarray(steps, dtype=float)
+    if max_step is None:
+        return np.ones(steps.shape, dtype=int)
+    return np.maximum(1, np.ceil(steps / max_step * (1 - 1e-9))).astype(int)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--length", type=float, help="length (m), for a strain given as a displacement")
     p.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI", help="bounds of a key")
     p.add_argument("--max-nfev", type=int, default=100, help="model evaluations per start at most (default 100)")
+    p.add_argument("--max-step", type=float, metavar="S", help="integrate each sample's step in equal substeps of at "
+                   "most S seconds (default: one implicit Euler step per sample; data sampled once a control "
+                   "period of a plant that integrates at simulation.h: give that h)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 
@@ -41,5 +44,5 @@ def run(args, cfg) -> dict:
                       args.thickness, args.length)
     report = run_fit(cfg, data, args.fit, Path(args.out), parse_nodes(args.nodes, cfg), args.model, args.strain,
                      parse_bounds(args.bounds), args.starts, args.seed, args.max_nfev, not args.no_figures,
-                     polish_nfev=args.polish)
+                     polish_nfev=args.polish, max_step=args.max_step)
     return report

@@ -70,7 +70,8 @@ def _finite(x):
 
 def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int, int],
             model: str = "plant", strain: str = "material", bounds: dict | None = None, starts: int = 1,
-            seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None, polish_nfev: int = 3) -> dict:
+            seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None, polish_nfev: int = 3,
+            max_step: float | None = None) -> dict:
     report = report or (lambda line: tqdm.write(line, file=sys.stderr))
     wall0 = time.perf_counter()
     params = parse_keys(keys, cfg, model, bounds)
@@ -81,7 +82,9 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
         raise FitInputError(f"--max-nfev {max_nfev}: must be >= 1")
     if not polish_nfev >= 0:
         raise FitInputError(f"--polish {polish_nfev}: must be >= 0")
-    objective = Objective(cfg, data, params, nodes[0], nodes[1], model, strain)
+    if max_step is not None and not (math.isfinite(max_step) and max_step > 0):
+        raise FitInputError(f"--max-step {max_step!r}: must be > 0 (s)")
+    objective = Objective(cfg, data, params, nodes[0], nodes[1], model, strain, max_step)
     z0 = np.array([p.to_z(v) for p, v in zip(params, start_values(cfg, params, model))])
     r_start = objective.residuals(z0)
     if not np.all(np.isfinite(r_start)):
@@ -91,7 +94,7 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
     q = cfg.quadrature
     polished = None
     if polish_nfev and (nodes[0], nodes[1]) != (q.n_Fc, q.n_EI):
-        fine = Objective(cfg, data, params, q.n_Fc, q.n_EI, model, strain)
+        fine = Objective(cfg, data, params, q.n_Fc, q.n_EI, model, strain, max_step)
         res = polish(fine, res.x, polish_nfev, report)
         polished = dict(nodes=[q.n_Fc, q.n_EI], nfev=int(res.nfev), evaluations=fine.evaluations,
                         model_s=fine.seconds, values=[p.from_z(z) for p, z in zip(params, res.x)])
@@ -110,7 +113,7 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
     t_final = time.perf_counter() - t1
 
     fit_report = dict(
-        keys=[p.key for p in params], model=model, strain=strain,
+        keys=[p.key for p in params], model=model, strain=strain, max_step=max_step,
         data=dict(samples=data.count, channels=list(data.channels), t_span=[float(data.t[0]), float(data.t[-1])],
                   channel_scale=objective.scale, **data.source),
         nodes_fit=list(nodes), nodes_final=[q.n_Fc, q.n_EI],

@@ -14,7 +14,8 @@ import time
 import numpy as np
 
 from hemsmc.codegen.config import Config
-from hemsmc.codegen.science.model import Actuator, inverse_model, output_from_sums, plant_model, poling_field
+from hemsmc.codegen.science.model import (Actuator, inverse_model, output_from_sums, plant_model, poling_field,
+                                          substeps)
 
 from .data import LoopData
 from .params import Param, apply
@@ -51,12 +52,18 @@ class BatchModel:
         self.poling = poling_field(cfg.poling, cfg.simulation.h)
         self.h = cfg.simulation.h
 
-    def run(self, E: np.ndarray, steps: np.ndarray, outputs=("eps_mat", "P")) -> dict:
-        """Outputs after each sample, shape (S, samples): the poling run first, then one implicit Euler
-        step per sample with the field held at the sample's value."""
-        fields = np.concatenate([self.poling, E]).tolist()
-        hs = np.concatenate([np.full(self.poling.size, self.h), steps]).tolist()
-        record = self.poling.size
+    def run(self, E: np.ndarray, steps: np.ndarray, outputs=("eps_mat", "P"), max_step: float | None = None) -> dict:
+        """Outputs after each sample, shape (S, samples): the poling run first, then each sample's step
+        with the field held at the sample's value: one implicit Euler step, or equal substeps no longer
+        than max_step (model.substeps; data sampled once a control period of a plant that integrates
+        at simulation.h)."""
+        sub = substeps(steps, max_step)
+        fields = np.concatenate([self.poling, np.repeat(E, sub)]).tolist()
+        hs = np.concatenate([np.full(self.poling.size, self.h), np.repeat(np.asarray(steps) / sub, sub)]).tolist()
+        # the output of sample j after its last substep
+        at = np.full(len(fields), -1)
+        at[self.poling.size + np.cumsum(sub) - 1] = np.arange(E.size)
+        at = at.tolist()
         xp, xm = self.x_plus0.copy(), self.x_minus0.copy()
         S, n = self.sets, self.n
         A = np.empty((S, E.size))
@@ -92,9 +99,10 @@ class BatchModel:
             a11 -= t2
             np.divide(t1, det, out=xp)
             np.divide(a11, det, out=xm)
-            if k >= record:
-                A[:, k - record] = (self.weight * xp.reshape(S, n)).sum(axis=1)
-                B[:, k - record] = (self.weight * xm.reshape(S, n)).sum(axis=1)
+            j = at[k]
+            if j >= 0:
+                A[:, j] = (self.weight * xp.reshape(S, n)).sum(axis=1)
+                B[:, j] = (self.weight * xm.reshape(S, n)).sum(axis=1)
         return {out: output_from_sums({k: v[:, None] for k, v in self.coeffs[out].items()}, A, B, E[None, :])
                 for out in outputs}
 
@@ -113,8 +121,8 @@ class Objective:
     """Weighted residuals (model - data) / scale per channel, in the fitted coordinates z."""
 
     def __init__(self, cfg: Config, data: LoopData, params: list[Param], n_Fc: int, n_EI: int,
-                 model: str = "plant", strain: str = "material"):
-        self.cfg, self.data, self.params = cfg, data, params
+                 model: str = "plant", strain: str = "material", max_step: float | None = None):
+        self.cfg, self.data, self.params, self.max_step = cfg, data, params, max_step
         self.n_Fc, self.n_EI, self.model, self.strain = n_Fc, n_EI, model, strain
         self.steps = np.diff(np.concatenate([[0.0], data.t]))
         # each channel scaled by its spread: residuals are fractions of the measured swing
@@ -135,7 +143,7 @@ class Objective:
         """Model outputs of each config on the data's field, shape (S, samples) per channel."""
         start = time.perf_counter()
         batch = BatchModel(configs, n_Fc or self.n_Fc, n_EI or self.n_EI, self.model)
-        outs = batch.run(self.data.E, self.steps)
+        outs = batch.run(self.data.E, self.steps, max_step=self.max_step)
         pred = {"P": outs["P"]}
         pred["eps"] = batch.actuator_strain(outs["eps_mat"], self.steps) if self.strain == "actuator" \
             else outs["eps_mat"]

@@ -75,13 +75,17 @@ CLOCK_SOURCES = {
     255: ("HOST", "host process"),
 }
 
-RT_SOURCES = {0: "stream", 1: "target", 2: "table"}   # table: the wave table of RT_TABLE, looped
+# table: the wave table of RT_TABLE, looped; excite: open loop, the wave table's entries are fields (V/m),
+# played once or looped, the nearest code of the inverse's search range each period (realtime.field_rate_max
+# bounds its steps)
+RT_SOURCES = {0: "stream", 1: "target", 2: "table", 3: "excite"}
 RT_REF_STEP_MAX = 10_000     # RT_START ref_step: 1 .. this many periods between streamed samples
 RT_ACK_STATUS = {
     0: ("OK", "ok"),
     1: ("BUSY", "busy (a run is on)"),
     2: ("BAD", "bad source or period"),
     3: ("DRAINING", "the last run's telemetry and report are still going out"),
+    4: ("LIMIT", "an excitation field beyond the inverse's search range, or a step faster than realtime.field_rate_max"),
 }
 RT_STATES = {0: ("IDLE", "idle"), 1: ("ARMED", "armed"), 2: ("RUNNING", "running")}   # armed: waits for its prefill
 # the reason a run ended: name, text (LINK: link.safe_timeout of silence, docs/safety.md says when)
@@ -231,6 +235,7 @@ def render_header() -> str:
     out += [f"#define HEMSMC_CLOCK_{name} {code}u   /* {text} */" for code, (name, text) in CLOCK_SOURCES.items()]
     out += ["", "/* real-time mode: RT_START's ref_step bound, RT_ACK status, RT_REPORT state and reason, RT_ROW flags */",
             f"#define HEMSMC_RT_REF_STEP_MAX {RT_REF_STEP_MAX}u"]
+    out += [f"#define HEMSMC_RT_SRC_{name.upper()} {code}" for code, name in RT_SOURCES.items()]
     out += [f"#define HEMSMC_RT_{name} {code}   /* {text} */" for code, (name, text) in RT_ACK_STATUS.items()]
     out += [f"#define HEMSMC_RT_{name} {code}" for code, (name, _) in RT_STATES.items()]
     out += [f"#define HEMSMC_RT_END_{name} {code}   /* {text} */" for code, (name, text) in RT_REASONS.items()]

@@ -110,8 +110,8 @@ class _Logs:
     """log.csv and telemetry.csv, one row each per telemetry row, and lost.csv, one row per gap in the
     telemetry, flushed as written; nothing kept in memory per row (a run of hours stays small)."""
 
-    def __init__(self, out: Path, cfg: Config, period_s: float):
-        self.cfg, self.T = cfg, period_s
+    def __init__(self, out: Path, cfg: Config, period_s: float, excite: bool = False):
+        self.cfg, self.T, self.excite = cfg, period_s, excite
         self.log = LogWriter(out / "log.csv")
         self._tel = open(out / "telemetry.csv", "w", newline="", buffering=1)
         self.tel = csv.writer(self._tel)
@@ -122,7 +122,8 @@ class _Logs:
 
     def write(self, r: dict) -> None:
         t = r["period"] * self.T
-        self.log.write(dict(t=t, eps_ref=r["eps_ref"], eps=r["eps"], E=float(dac_field(self.cfg, r["code"])),
+        # an excitation has no reference: its rows' eps_ref is the field commanded (telemetry.csv keeps it)
+        self.log.write(dict(t=t, eps_ref=math.nan if self.excite else r["eps_ref"], eps=r["eps"], E=float(dac_field(self.cfg, r["code"])),
                             dac_code=r["code"], u=r["u"], inv_err=r["eps_mat"] - r["u"], s=r["s"]))
         self.tel.writerow([r["row"], r["period"], repr(t), r["flags"], r["code"], r["level"], r["ticks"],
                            *(repr(float(r[k])) for k in ("eps", "eps_ref", "u", "s", "eps_mat"))])
@@ -150,14 +151,16 @@ class _Logs:
 def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, reference: str | None = None,
                figures: bool = True, cache: Path | None = None, periods: int | None = None,
                period_us: int = 0, wrap=None, starve_after: int | None = None, progress: bool = True,
-               case: str = "") -> dict:
+               case: str = "", excitation: tuple[int, list] | None = None) -> dict:
     """A real-time run of cfg on the target of `mode` ('port', 'qemu', 'native-pty'); returns the metrics.
 
     `periods` (default: the config's run, simulation.steps / control_period), `period_us` (default 0:
     the config's period; shorter ones make overruns), `wrap` (a port wrapper: fault injection) and
     `starve_after` (stop streaming after that many samples: underruns) serve tests and bring-up.
-    `case` names the run in its metrics and figure titles, as in every run (host/run.py)."""
-    reference = reference or cfg.realtime.reference
+    `case` names the run in its metrics and figure titles, as in every run (host/run.py).
+    `excitation` = (step, fields): an open-loop run instead (host/identify.py), the fields (V/m) one
+    every `step` periods, played from the wave table (RT_START source "excite")."""
+    reference = "excite" if excitation is not None else (reference or cfg.realtime.reference)
     if reference not in P.RT_SOURCES:
         raise StreamUsageError(f"--reference {reference}: must be one of {', '.join(P.RT_SOURCES)}")
     if not cfg.plant.ideal:
@@ -177,6 +180,11 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
         raise StreamUsageError(f"--periods {periods}: must be >= 1")
     periods = periods or cfg.simulation.steps // cfg.simulation.control_period
     plan = wave_table(cfg, T) if reference == "table" else None     # refused before anything starts
+    if excitation is not None:
+        plan = (excitation[0], [(float(e), 0.0) for e in excitation[1]])
+        if not 2 <= len(plan[1]) <= cfg.realtime.table:
+            raise StreamUsageError(f"excitation: {len(plan[1])} table entries; the target holds 2 .. "
+                                   f"{cfg.realtime.table} (realtime.table)")
     engine = HilEngine(mode, port, cache)
     engine.name = f"stream-{mode}"
     from ..link import qemu
@@ -213,7 +221,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
                 table = (step, len(samples))
             ack = sess.start(reference, periods, period_us, starve_after, table)
             out_dir.mkdir(parents=True, exist_ok=True)      # only a run the target accepted writes
-            logs = _Logs(out_dir, cfg, T)
+            logs = _Logs(out_dir, cfg, T, excite=reference == "excite")
             for r in early:
                 logs.write(r)
             for gap in early_gaps:

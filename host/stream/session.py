@@ -236,11 +236,11 @@ class StreamSession:
               table: tuple[int, int] | None = None) -> dict:
         """RT_START; a streamed run starts on the target once the first buffer-full (or the whole run,
         or all that will be sent: `until`) is there; a "table" run plays `table` = (step, entries) of
-        the wave table uploaded before (upload_table)."""
+        the wave table uploaded before (upload_table), an "excite" run its fields, open loop."""
         samples = self.samples_of(periods)
         prefill = min(self.cfg.realtime.buffer, samples, samples if until is None else until) \
             if source == "stream" else 0
-        step, entries = table if source == "table" else (self.step, 0)
+        step, entries = table if source in ("table", "excite") else (self.step, 0)
         body = P.pack_rt_start(source, periods, prefill, period_us, step, entries)
         for _ in range(self.link.retries + 1):
             ack = P.parse_rt_ack(self.request(P.RT_START, body))

@@ -216,12 +216,14 @@ static int64_t last_row_out;          /* the last row number sent, -1 none */
 static uint16_t row_code[ROW_CODES];  /* the code each row's tick left on the DAC, by row number */
 static int rt_report_due;
 static uint32_t table_loaded_h;       /* wave table entries 0 .. table_loaded_h - 1 uploaded this session */
+static hemsmc_real table_field_h[HEMSMC_RT_TABLE_SIZE > 0 ? HEMSMC_RT_TABLE_SIZE : 1];   /* their first reals */
+static int rt_source_h;               /* the source of the run on (RT_START's) */
 
 /* The answers owed: each request the firmware took, with what its answer must say, in order. */
 typedef struct {
     uint8_t type, seq;
     size_t len;
-    int retry, stale_before, by_rt, rt_accept, rt_retry, is_commit, rt_before, valid_start;
+    int retry, stale_before, by_rt, rt_accept, rt_retry, is_commit, rt_before, valid_start, limit;
     int table_status;                     /* RT_TABLE: the status its answer must give */
     uint32_t table_loaded;                /* ... and the entries there after it */
     uint32_t dac_after, dac_writes;
@@ -299,9 +301,9 @@ static int rt_start_valid(const uint8_t *f, size_t len)
 {
     uint32_t period_us;
     uint32_t step;
-    if (len != RT_START_LEN || f[2 + HEMSMC_RT_START_AT_SOURCE] > 2)
+    if (len != RT_START_LEN || f[2 + HEMSMC_RT_START_AT_SOURCE] > HEMSMC_RT_SRC_EXCITE)
         return 0;
-    if (f[2 + HEMSMC_RT_START_AT_SOURCE] == 2) {   /* the wave table: at least 2 entries, all loaded */
+    if (f[2 + HEMSMC_RT_START_AT_SOURCE] >= HEMSMC_RT_SRC_TABLE) {   /* the wave table: >= 2 entries, all loaded */
         const uint32_t n = shadow_get_u16(f + 2 + HEMSMC_RT_START_AT_TABLE_LEN);
         if (n < 2 || n > table_loaded_h)
             return 0;
@@ -311,6 +313,29 @@ static int rt_start_valid(const uint8_t *f, size_t len)
         return 0;
     period_us = shadow_get_u32(f + 2 + HEMSMC_RT_START_AT_PERIOD_US);
     return !period_us || (period_us >= 10 && 1000000u % period_us == 0);
+}
+
+/* A valid RT_START of an excitation whose table the target must refuse (RT_ACK LIMIT): a field beyond
+ * the inverse's search range (codes CODE_LO .. CODE_HI, half a level either side), or a step to the
+ * next entry (the last to the first) beyond RT_FIELD_STEP_MAX per period over ref_step periods */
+static int rt_start_limit(const uint8_t *f)
+{
+    const uint32_t n = shadow_get_u16(f + 2 + HEMSMC_RT_START_AT_TABLE_LEN);
+    const uint32_t step = shadow_get_u16(f + 2 + HEMSMC_RT_START_AT_REF_STEP);
+    const hemsmc_real lo = HEMSMC_RT_FIELD_MIN + ((hemsmc_real)HEMSMC_CODE_LO - (hemsmc_real)0.5) * HEMSMC_RT_DAC_STEP;
+    const hemsmc_real hi = HEMSMC_RT_FIELD_MIN + ((hemsmc_real)HEMSMC_CODE_HI + (hemsmc_real)0.5) * HEMSMC_RT_DAC_STEP;
+    uint32_t i;
+    if (f[2 + HEMSMC_RT_START_AT_SOURCE] != HEMSMC_RT_SRC_EXCITE)
+        return 0;
+    for (i = 0; i < n; ++i) {
+        const hemsmc_real e = table_field_h[i], d = table_field_h[(i + 1) % n] - e;
+        if (!(e >= lo && e <= hi))
+            return 1;
+        if (HEMSMC_RT_FIELD_STEP_MAX > 0 && !(d <= HEMSMC_RT_FIELD_STEP_MAX * (hemsmc_real)step
+                                              && -d <= HEMSMC_RT_FIELD_STEP_MAX * (hemsmc_real)step))
+            return 1;
+    }
+    return 0;
 }
 
 /* RT_REF's length: first period u32, n u8, n samples of two reals */
@@ -394,6 +419,7 @@ static void check_answer(const uint8_t *out, size_t n)
             const int want = e->rt_accept || e->rt_retry ? HEMSMC_RT_OK
                              : e->rt_before != RT_IDLE   ? HEMSMC_RT_BUSY
                              : !e->valid_start           ? HEMSMC_RT_BAD
+                             : e->limit                  ? HEMSMC_RT_LIMIT
                                                          : HEMSMC_RT_DRAINING;
             CHECK(e->type == HEMSMC_MSG_RT_START && e->len == RT_START_LEN && out[AT(RT_ACK, STATUS)] == want);
             if (e->rt_accept && safe_report_due)
@@ -446,7 +472,7 @@ static void pass(void)
     static uint8_t ws_before[sizeof(hemsmc_workspace)];
     uint8_t out[HEMSMC_FRAME_MAX];
     int completed = 0, retry = 0, is_hello = 0, is_commit = 0, by_rt = 0, rt_accept = 0, rt_retry = 0, n;
-    int valid_start = 0, fired = 0, ended = 0, refused = 0;
+    int valid_start = 0, limit = 0, fired = 0, ended = 0, refused = 0;
     owed_answer *pushed = NULL;           /* the answer this pass's request owes */
     const int stale_before = went_safe_since_req, rt_before = rt_h, draining_before = rt_report_due;
     const int safe_before = fuzz_fw_safe();
@@ -490,7 +516,8 @@ static void pass(void)
         valid_start = type == HEMSMC_MSG_RT_START && rt_start_valid(shadow_frame, req_len);
         rt_retry = type == HEMSMC_MSG_RT_START && req_len == RT_START_LEN && rt_start_known
                    && !memcmp(shadow_frame, rt_start_frame, RT_START_LEN);
-        rt_accept = valid_start && !rt_retry && rt_before == RT_IDLE && !draining_before;
+        limit = valid_start && rt_start_limit(shadow_frame);
+        rt_accept = valid_start && !limit && !rt_retry && rt_before == RT_IDLE && !draining_before;
     }
     if (completed && (type != HEMSMC_MSG_RT_REF || !rt_ref_length_ok(shadow_frame, req_len))) {
         /* every request is answered but a reference frame of the right length */
@@ -508,6 +535,7 @@ static void pass(void)
         e->is_commit = is_commit;
         e->rt_before = rt_before;
         e->valid_start = valid_start;
+        e->limit = limit;
         e->table_status = -1;
         if (type == HEMSMC_MSG_RT_TABLE && rt_table_length_ok(shadow_frame, req_len)) {
             const uint32_t first = shadow_get_u16(shadow_frame + ATR(RT_TABLE, FIRST));
@@ -515,8 +543,14 @@ static void pass(void)
             e->table_status = rt_before != RT_IDLE ? HEMSMC_RT_BUSY
                               : n == 0 || first > table_loaded_h || first + n > HEMSMC_RT_TABLE_SIZE ? HEMSMC_RT_BAD
                                                                                                    : HEMSMC_RT_OK;
-            if (e->table_status == HEMSMC_RT_OK && first + n > table_loaded_h)
-                table_loaded_h = first + n;
+            if (e->table_status == HEMSMC_RT_OK) {
+                uint32_t i;
+                for (i = 0; i < n; ++i)
+                    memcpy(&table_field_h[first + i], shadow_frame + 2 + HEMSMC_RT_TABLE_BODY(RS) + i * HEMSMC_RT_TABLE_EACH(RS),
+                           RS);
+                if (first + n > table_loaded_h)
+                    table_loaded_h = first + n;
+            }
         }
         e->table_loaded = table_loaded_h;
         e->dac_after = dac_now;
@@ -538,6 +572,7 @@ static void pass(void)
     if (rt_accept) {                              /* armed at the safe code; the lockstep session lets go */
         rt_h = RT_ARMED;
         memcpy(rt_start_frame, shadow_frame, sizeof rt_start_frame);
+        rt_source_h = shadow_frame[2 + HEMSMC_RT_START_AT_SOURCE];
         rt_start_known = 1;
         rt_started_once = 1;
         rt_periods = shadow_get_u32(shadow_frame + 2 + HEMSMC_RT_START_AT_PERIODS);
@@ -675,6 +710,8 @@ static void tick(void)
         return;
     }
     CHECK(rt_h == RT_RUNNING);
+    if (rt_source_h == HEMSMC_RT_SRC_EXCITE)       /* open loop: a code of the inverse's search range */
+        CHECK(dac_writes == 1 && dac_now >= HEMSMC_CODE_LO && dac_now <= HEMSMC_CODE_HI);
     /* decimation 1: every period of a run has its row, with the code this tick left */
     row_code[rows_before % ROW_CODES] = (uint16_t)dac_now;
     rows_h = rows_before + 1;
