@@ -165,6 +165,7 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     from .fit.data import load_loops
     from .fit.driver import parse_keys, parse_nodes, run_fit
     from .inputs import check_out_dir
+    from .link.session import LinkError
     from .stream.run import run_stream
     out = Path(out)
     check_out_dir(out)
@@ -176,11 +177,23 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     report(f"identify: excitation of {info['duration_s']:.3g} s ({info['periods']} periods, {info['entries']} table "
            f"entries, {', '.join(f'{f:g}' for f in info['frequencies'])} Hz, {info['cycles']} cycles each, "
            f"+-{info['amplitude']:.4g} V/m about {info['center']:.4g}) on {mode}")
-    m = run_stream(cfg, out / "excite", mode, port, excitation=(step, list(fields)), periods=info["periods"],
-                   figures=False, cache=cache, case="excitation", wrap=wrap, **_plant_kw(plant))
+    T = cfg.simulation.h * cfg.simulation.control_period
+    try:
+        m = run_stream(cfg, out / "excite", mode, port, excitation=(step, list(fields)), periods=info["periods"],
+                       figures=False, cache=cache, case="excitation", wrap=wrap, **_plant_kw(plant))
+    except (KeyboardInterrupt, LinkError) as exc:      # what was measured is kept, and named
+        if (out / "excite" / "log.csv").exists():
+            n = write_loops(out / "excite" / "log.csv", out / "loops.csv", T)
+            exc.add_note(f"the loops measured so far: {out / 'loops.csv'} ({n} samples); nothing fitted")
+        raise
     summary["excite"] = {k: m.get(k) for k in ("periods", "rows_logged", "telemetry_lost", "ended_by", "safe_at_end",
                                                  "dac_code_at_end", "wall_s")}
-    n = write_loops(out / "excite" / "log.csv", out / "loops.csv", cfg.simulation.h * cfg.simulation.control_period)
+    n = write_loops(out / "excite" / "log.csv", out / "loops.csv", T)
+    if m.get("ended_by") != "done":
+        (out / "identify.json").write_text(json.dumps(summary, indent=2) + "\n")
+        raise LinkError(f"the excitation ended early ({m.get('ended_by')}) after {m.get('periods')} of "
+                        f"{info['periods']} periods, the target at {'its safe code' if m.get('safe_at_end') else 'code ' + str(m.get('dac_code_at_end'))}; "
+                        f"the loops measured so far: {out / 'loops.csv'} ({n} samples); nothing fitted")
     report(f"identify: {n} samples in {out / 'loops.csv'} ({m.get('telemetry_lost', 0)} telemetry rows lost); "
            f"fitting {keys}")
     data = load_loops(out / "loops.csv")
