@@ -16,6 +16,7 @@ safety findings (scenarios.py).
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 
 from hemsmc.codegen import config
@@ -97,7 +98,7 @@ def realtime_sessions(cfg, lockstep: list[bytes]) -> list[list[tuple[int, bytes 
               frame(P.RT_STOP), (OP_FRAME, lockstep[1]), (OP_FRAME, lockstep[0])]
     short = [frame(P.RT_START, P.pack_rt_start("target", 3, 0, 1000)), (OP_IDLE, 8), frame(P.RT_STATUS, b"\x00"),
              (OP_IDLE, 60)]
-    return [target, stream, during, short, table_session(frame, R)]
+    return [target, stream, during, short, table_session(frame, R), excite_session(frame, R, cfg)]
 
 
 def table_session(frame, R) -> list:
@@ -107,6 +108,21 @@ def table_session(frame, R) -> list:
         return frame(P.RT_TABLE, P.pack_rt_table(first, [(3e-4 + 1e-5 * k, 6e-3) for k in range(first, first + n)], R))
     return [entries(0, 4), entries(4, 4), entries(8, 1), frame(P.RT_START, P.pack_rt_start("table", 12, 0, 0, 2, 8)),
             (OP_IDLE, 20), entries(0, 2), (OP_IDLE, 40), frame(P.RT_STOP)]
+
+
+def excite_session(frame, R, cfg) -> list:
+    """An excitation (open loop) from a table of 8 fields within the search range, played a field
+    every 2 periods, then a table with a field beyond it: RT_START refused (LIMIT)."""
+    from hemsmc.codegen.config import dac_field
+    from hemsmc.codegen.tables import choose_core_tables
+    core = choose_core_tables(cfg)
+    lo, hi = float(dac_field(cfg, core.code_lo)), float(dac_field(cfg, core.code_hi))
+    inside = [lo + (hi - lo) * (0.5 + 0.4 * math.sin(k)) for k in range(8)]
+    start = frame(P.RT_START, P.pack_rt_start("excite", 12, 0, 0, 2, 8))
+    return [frame(P.RT_TABLE, P.pack_rt_table(0, [(e, 0.0) for e in inside[:4]], R)),
+            frame(P.RT_TABLE, P.pack_rt_table(4, [(e, 0.0) for e in inside[4:]], R)), start, (OP_IDLE, 30),
+            frame(P.RT_STATUS), frame(P.RT_TABLE, P.pack_rt_table(3, [(hi + (hi - lo), 0.0)], R)),
+            frame(P.RT_START, P.pack_rt_start("excite", 12, 0, 0, 1, 8)), (OP_IDLE, 10)]
 
 
 def write_scenarios() -> None:
