@@ -276,6 +276,7 @@ class Plant:
         return self == Plant()
 
 
+STEPS_LEVELS_MAX = 1024      # reference.levels of a steps reference
 OPTIONAL_SECTIONS = ("plant",)     # may be left out (all keys default); left out of the dict when all are
 
 
@@ -526,8 +527,9 @@ def _reference_checks(cfg: Config) -> None:
                 raise ConfigError(f"reference.{key} = {list(v)!r}: must have as many entries as "
                                   f"reference.frequencies ({n})")
     if r.kind == "steps":
-        if len(r.levels) < 2:
-            raise ConfigError(f"reference.levels = {list(r.levels)!r}: must hold >= 2 levels")
+        if not 2 <= len(r.levels) <= STEPS_LEVELS_MAX:
+            raise ConfigError(f"reference.levels = {list(r.levels)!r}: must hold 2 .. {STEPS_LEVELS_MAX} levels "
+                              f"(a real-time target holds them in its flash)")
         if r.dwell < 2 * period:
             raise ConfigError(f"reference.dwell = {r.dwell!r}: must be >= {2 * period:g} s, two control periods")
         if r.rate_limit:
@@ -567,7 +569,8 @@ def _realtime_checks(cfg: Config) -> None:
     if not s.offset <= lo or not hi <= top:
         raise ConfigError(f"sensor.gain = {s.gain!r}: the sensor range [{s.offset:g}, {top:g}] (sensor.offset "
                           f"+ gain * (2^adc_bits - 1)) must hold the reference [{lo:g}, {hi:g}]")
-    if cfg.realtime.reference == "table" or (cfg.realtime.reference == "target" and r.kind != "sine"):
+    from .science.reference import TARGET_KINDS
+    if cfg.realtime.reference == "table" or (cfg.realtime.reference == "target" and r.kind not in TARGET_KINDS):
         from .science.reference import table_plan      # the target plays it from its wave table: one period fits
         try:
             table_plan(r, cfg.simulation.h * cfg.simulation.control_period, cfg.realtime.table)

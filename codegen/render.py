@@ -128,16 +128,27 @@ def realtime_context(cfg: Config) -> dict:
     import math
     period = cfg.simulation.h * cfg.simulation.control_period
     s, rt, r = cfg.sensor, cfg.realtime, target_sine(cfg)
-    return dict(rate_hz=max(1, int(round(1.0 / period))), buffer=rt.buffer, decimation=rt.decimation, table=rt.table,
-                underrun_safe=int(rt.underrun == "safe"), link_loss_safe=int(rt.link_loss == "safe"),
-                source_target=int(rt.reference == "target"), adc_bits=s.adc_bits, gain=s.gain, offset=s.offset,
-                ref_offset=r.offset, ref_amplitude=r.amplitude, ref_omega=2 * math.pi * r.frequency,
-                ref_step=r.frequency * period, field_step_max=rt.field_rate_max * period)
+    ctx = dict(rate_hz=max(1, int(round(1.0 / period))), buffer=rt.buffer, decimation=rt.decimation, table=rt.table,
+               underrun_safe=int(rt.underrun == "safe"), link_loss_safe=int(rt.link_loss == "safe"),
+               source_target=int(rt.reference == "target"), adc_bits=s.adc_bits, gain=s.gain, offset=s.offset,
+               ref_kind=0, ref_offset=r.offset, ref_amplitude=r.amplitude, ref_omega=2 * math.pi * r.frequency,
+               ref_frequency=r.frequency, ref_step=r.frequency * period, ref_rounding=0.0, ref_levels=[0.0],
+               ref_rate_limit=0.0, ref_dwell=1.0, field_step_max=rt.field_rate_max * period)
+    ref = cfg.reference
+    if ref.kind == "triangle":          # the phase as the sine's, f T cycles a period
+        ctx.update(ref_kind=1, ref_offset=ref.offset, ref_amplitude=ref.amplitude, ref_frequency=ref.frequency,
+                   ref_omega=2 * math.pi * ref.frequency, ref_step=ref.frequency * period, ref_rounding=ref.rounding)
+    elif ref.kind == "steps":           # the phase: the fraction of a dwell, T / dwell a period
+        ctx.update(ref_kind=2, ref_offset=0.0, ref_amplitude=0.0, ref_frequency=0.0, ref_omega=0.0,
+                   ref_step=period / ref.dwell, ref_levels=list(ref.levels), ref_rate_limit=ref.rate_limit or 0.0,
+                   ref_dwell=ref.dwell)
+    return ctx
 
 
 def target_sine(cfg: Config):
-    """The sine a target generates itself (the real-time mode's 'target' source, the example): the
-    config's sine; for another kind, which only the host sends, a constant eps_d(0)."""
+    """The sine a target's example generates (and the real-time mode's 'target' source for a sine): the
+    config's sine; for another kind a constant eps_d(0) (the real-time mode generates triangle and
+    steps itself, realtime_context)."""
     import types
     r = cfg.reference
     if r.kind == "sine":

@@ -128,6 +128,7 @@ static uint8_t started, skip, safe = 1, have_pending;
 static uint16_t code = HEMSMC_SAFE_CODE;
 static hemsmc_real phase;
 static uint32_t phase_k;
+static uint32_t dwell_n;              /* steps: the dwells begun before the current one */
 static rt_row pending;
 
 /* counters of the run */
@@ -154,6 +155,7 @@ static void reset_run(void)
     started = skip = have_pending = 0;
     phase = 0;
     phase_k = 0;
+    dwell_n = 0;
     n_periods = n_updates = n_overruns = n_skipped = n_underruns = n_late = n_overflow = 0;
     n_rows = n_rows_dropped = n_rejected = ticks_max = interval_max = n_late_ticks = 0;
     overran = 0;
@@ -254,6 +256,52 @@ static void hermite(hemsmc_real u, hemsmc_real r0, hemsmc_real d0, hemsmc_real r
                 + (3 * u2 - 2 * u) * d1) / H;
 }
 
+#if HEMSMC_REF_KIND == 2
+static const hemsmc_real ref_levels[HEMSMC_REF_LEVELS] = HEMSMC_REF_LEVEL_VALUES;
+#endif
+
+/* The target's own reference at the current phase (codegen/science/reference.py: value): the sine,
+ * the rounded triangle, or the steps (HEMSMC_REF_KIND). */
+static void target_reference(hemsmc_real *ref, hemsmc_real *ref_dot)
+{
+#if HEMSMC_REF_KIND == 1
+    /* psi = phase + 1/4 (mod 1): 0 the minimum, 1/2 the maximum; turns parabolic over w either side */
+    const hemsmc_real w = HEMSMC_REF_ROUNDING / 2, scale = 1 - 2 * w;
+    hemsmc_real psi = phase + (hemsmc_real)0.25, g, dg, d;
+    if (psi >= 1)
+        psi -= 1;
+    g = psi <= (hemsmc_real)0.5 ? -1 + 4 * psi : 3 - 4 * psi;
+    dg = psi <= (hemsmc_real)0.5 ? 4 : -4;
+    if (w > 0) {
+        d = psi - (hemsmc_real)0.5;
+        if (d < w && -d < w) {
+            g = 1 - 2 * w - 2 * d * d / w;
+            dg = -4 * d / w;
+        }
+        d = psi < (hemsmc_real)0.5 ? psi : psi - 1;
+        if (d < w && -d < w) {
+            g = -(1 - 2 * w) + 2 * d * d / w;
+            dg = 4 * d / w;
+        }
+    }
+    *ref = HEMSMC_REF_OFFSET + HEMSMC_REF_AMPLITUDE * (g / scale);
+    *ref_dot = HEMSMC_REF_AMPLITUDE * HEMSMC_REF_FREQUENCY * (dg / scale);
+#elif HEMSMC_REF_KIND == 2
+    const hemsmc_real level = ref_levels[dwell_n % HEMSMC_REF_LEVELS];
+    const hemsmc_real previous = dwell_n ? ref_levels[(dwell_n - 1) % HEMSMC_REF_LEVELS] : ref_levels[0];
+    const hemsmc_real since = phase * HEMSMC_REF_DWELL, move = level - previous;
+    *ref = level;
+    *ref_dot = 0;
+    if (HEMSMC_REF_RATE_LIMIT > 0 && since * HEMSMC_REF_RATE_LIMIT < (move < 0 ? -move : move)) {
+        *ref = previous + (move < 0 ? -HEMSMC_REF_RATE_LIMIT : HEMSMC_REF_RATE_LIMIT) * since;
+        *ref_dot = move < 0 ? -HEMSMC_REF_RATE_LIMIT : HEMSMC_REF_RATE_LIMIT;
+    }
+#else
+    *ref = HEMSMC_REF_OFFSET + HEMSMC_REF_AMPLITUDE * SIN_REAL((hemsmc_real)6.28318530717958647692 * phase);
+    *ref_dot = HEMSMC_REF_AMPLITUDE * HEMSMC_REF_OMEGA * COS_REAL((hemsmc_real)6.28318530717958647692 * phase);
+#endif
+}
+
 /* the reference of period k: 1 and the sample, or 0 (an underrun) */
 static int reference(uint32_t period, hemsmc_real *ref, hemsmc_real *ref_dot)
 {
@@ -271,13 +319,13 @@ static int reference(uint32_t period, hemsmc_real *ref, hemsmc_real *ref_dot)
     if (source == SOURCE_TARGET) {
         while (phase_k < period) {       /* one step a period, so a long run keeps its precision */
             phase += HEMSMC_REF_STEP;
-            if (phase >= 1)
+            if (phase >= 1) {
                 phase -= 1;
+                dwell_n++;
+            }
             phase_k++;
         }
-        *ref = HEMSMC_REF_OFFSET + HEMSMC_REF_AMPLITUDE * SIN_REAL((hemsmc_real)6.28318530717958647692 * phase);
-        *ref_dot = HEMSMC_REF_AMPLITUDE * HEMSMC_REF_OMEGA
-            * COS_REAL((hemsmc_real)6.28318530717958647692 * phase);
+        target_reference(ref, ref_dot);
         return 1;
     }
     {

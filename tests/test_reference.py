@@ -110,7 +110,7 @@ def test_a_short_file_is_refused_when_asked(tmp_path):
     (["reference.kind=saw"], ["reference.kind", "'triangle'"]),
     (["reference.kind=triangle"], ["reference.rounding", "missing for kind 'triangle'", ">= 0"]),
     (["reference.kind=triangle", "reference.rounding=0.6"], ["reference.rounding", "<= 0.5"]),
-    (["reference.kind=steps", "reference.levels=[3e-4]", "reference.dwell=0.05"], ["reference.levels", ">= 2"]),
+    (["reference.kind=steps", "reference.levels=[3e-4]", "reference.dwell=0.05"], ["reference.levels", "2 .. 1024"]),
     (["reference.kind=steps", "reference.levels=[3e-4, -1e-4]", "reference.dwell=0.05"],
      ["reference.levels", "positive"]),
     (["reference.kind=steps", "reference.levels=[2e-4, 4e-4]", "reference.dwell=0.01",
@@ -122,10 +122,14 @@ def test_a_short_file_is_refused_when_asked(tmp_path):
     (["reference.kind=file", 'reference.file="nope.csv"', "reference.file_end=repeat"],
      ["reference.file", "no such file"]),
     (["reference.kind=file", 'reference.file="x.csv"', "reference.file_end=loop"], ["reference.file_end", "'repeat'"]),
-    (["realtime.reference=target", "reference.kind=triangle", "reference.rounding=0.1", "realtime.table=0"],
+    (["realtime.reference=target", "reference.kind=multisine", "reference.offset=3e-4",
+      "reference.frequencies=[10.0, 20.0]", "reference.amplitudes=[1e-5, 1e-5]", "realtime.table=0"],
      ["realtime.reference", "realtime.table = 0", ">= 2 entries"]),
-    (["realtime.reference=target", "reference.kind=triangle", "reference.rounding=0.1", "reference.frequency=7.0"],
+    (["realtime.reference=target", "reference.kind=multisine", "reference.offset=3e-4",
+      "reference.frequencies=[7.0, 14.0]", "reference.amplitudes=[1e-5, 1e-5]"],
      ["realtime.reference", "not a whole number"]),
+    (["reference.kind=steps", f"reference.levels={[2e-4] * 1025}", "reference.dwell=0.01"],
+     ["reference.levels", "2 .. 1024"]),
 ])
 def test_bad_reference_keys_name_key_and_range(overrides, words):
     with pytest.raises(ConfigError) as info:
@@ -267,3 +271,34 @@ def test_a_file_reference_plays_from_the_wave_table_on_the_target(tmp_path, buil
     want = np.array([reference_strain(cfg, i * T)[0] for i in k])
     np.testing.assert_allclose(log["eps_ref"], want, rtol=0, atol=2 * np.finfo(np.float32).eps * 4e-4)
     assert np.unique(np.round(log["eps_ref"], 12)).size > 10          # the scan, not a constant
+
+
+@pytest.mark.parametrize("mode", ["native-pty", "qemu"])
+@pytest.mark.parametrize("kind", [
+    ("reference.kind=triangle", "reference.rounding=0.1"),
+    ("reference.kind=steps", "reference.levels=[2.4e-4, 3.6e-4, 3e-4]", "reference.dwell=0.05",
+     "reference.rate_limit=0.05"),
+])
+def test_triangle_and_steps_are_generated_on_the_target(tmp_path, build_cache, mode, kind):
+    """stream --reference target with a triangle or steps: the target generates it (no table, nothing
+    streamed), every period's reference the formula's to the float phase's rounding: k additions of
+    f T (or T / dwell) each off by half an ulp, times the largest slope against the phase."""
+    from hemsmc.host.log import read_log
+    from hemsmc.host.stream.run import run_stream
+    from tools import require_tool
+    require_tool("cc")
+    if mode == "qemu":
+        require_tool("arm-none-eabi-gcc")
+        require_tool("qemu-system-arm")
+    cfg = load(CASE1.parent / "sampled_case1.toml", *kind)
+    m = run_stream(cfg, tmp_path / "rt", mode, reference="target", cache=build_cache, figures=False, progress=False)
+    assert m["ended_by"] == "done" and m["reference"] == "target" and m["samples_sent"] == 0
+    log = read_log(tmp_path / "rt" / "log.csv")
+    T = cfg.simulation.h * cfg.simulation.control_period
+    want = np.array([reference_strain(cfg, t)[0] for t in log["t"]])
+    r = cfg.reference
+    slope = 4 * r.amplitude / (1 - r.rounding) if r.kind == "triangle" else r.rate_limit * r.dwell
+    eps32 = float(np.finfo(np.float32).eps)
+    bound = (log["t"][-1] / T + 1) * eps32 / 2 * slope + 2 * eps32 * np.max(np.abs(want))
+    assert np.max(np.abs(log["eps_ref"] - want)) <= bound
+    assert np.ptp(log["eps_ref"]) >= 0.99 * np.ptp(want) > 0             # the waveform over its span

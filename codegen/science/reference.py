@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 KINDS = ("sine", "triangle", "steps", "multisine", "file")
+TARGET_KINDS = ("sine", "triangle", "steps")     # a real-time target generates these itself (realtime.c)
 # per kind: (required keys, optional keys); `kind` itself is optional, default "sine"
 KIND_KEYS = {
     "sine": (("offset", "amplitude", "frequency"), ()),

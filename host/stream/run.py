@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hemsmc.codegen.config import Config, dac_field
+from hemsmc.codegen.science.reference import TARGET_KINDS
 from hemsmc.codegen.science.simulate import LOG_COLUMNS
 
 from ..link import protocol as P
@@ -169,8 +170,8 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
         raise StreamUsageError(f"plant.{key}: a real-time run's plant is the target's (its virtual actuator or "
                                f"the real stage), which has none of the [plant] options; allowed: hil, run, "
                                f"simulate (they simulate the plant here)")
-    if reference == "target" and cfg.reference.kind != "sine":
-        reference = "table"               # the target generates the sine; any other kind it plays from a table
+    if reference == "target" and cfg.reference.kind not in TARGET_KINDS:
+        reference = "table"               # the target generates sine, triangle, steps; the others from a table
     T, rate = control_period(cfg)
     if period_us:
         T, rate = period_us * 1e-6, round(1e6 / period_us)
