@@ -166,7 +166,8 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     size = real_size(cfg)
     t = tables if tables is not None else choose_core_tables(cfg)
     h = cfg.hash()
-    ctx = dict(hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
+    from hemsmc import __version__
+    ctx = dict(version=__version__, cfg=cfg, hash=h, hash_bytes=[f"0x{h[i:i + 2]}" for i in range(0, 16, 2)], dac_bits=cfg.dac.bits,
                dac_codes=cfg.dac_codes, dac_mapping=cfg.dac.mapping, t=t, real=real, real_size=size,
                control_period=cfg.simulation.control_period,
                control_period_ns=int(round(cfg.simulation.h * cfg.simulation.control_period * 1e9)),

@@ -8,7 +8,7 @@ import pytest
 def require_tool(name: str) -> str:
     path = shutil.which(name)
     if path is None:
-        packages = {"clang": "clang libclang-rt-14-dev"}.get(
+        packages = {"clang": "clang libclang-rt-14-dev", "c++": "g++", "cc": "gcc", "make": "make"}.get(
             name, "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm")
         msg = f"{name} not found (apt-get install {packages})"
         if os.environ.get("CI"):
