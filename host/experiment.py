@@ -230,6 +230,8 @@ def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[Floor
         from .sweep import compare as CP
         if compare.workers < 1:
             raise ConfigError(f"experiment --workers {compare.workers}: must be >= 1")
+        from .sweep.run import require_dask
+        require_dask()
         CP.load(compare.spec, C.to_dict(load(compare.base, overrides)))
 
 

@@ -169,6 +169,8 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     from .stream.run import run_stream
     out = Path(out)
     check_out_dir(out)
+    from .fit.solve import require_scipy
+    require_scipy()
     step, fields, info = plan(cfg, excitation)       # every bad input refused before anything is written
     parse_keys(keys, cfg, "plant", {})
     fit_nodes = parse_nodes(nodes, cfg)

@@ -66,7 +66,7 @@ def test_installed_package_runs_outside_the_checkout(wheel, tmp_path):
     r = subprocess.run([str(py), "-m", "hemsmc", "--help"], cwd=work, env=env, capture_output=True, text=True)
     assert r.returncode == 0 and "experiment" in r.stdout
 
-    hemsmc("experiment", "--engine", "native", "--out", "x")
+    hemsmc("experiment", "--engine", "native", "--no-compare", "--out", "x")   # the comparison: test_report
     assert (work / "x" / "summary.md").stat().st_size > 0
     hemsmc("generate", "--config", "paper_case1", "--target", "mps2-an386", "--out", "fw")
     subprocess.run(["make", "-s", "-C", "fw"], cwd=work, env=env, check=True, capture_output=True)
@@ -86,3 +86,42 @@ def test_config_by_name_or_path(tmp_path, monkeypatch):
     assert config.load("paper_case1.toml").controller.law == "discrete"
     with pytest.raises(config.ConfigError, match="shipped: .*paper_case1"):
         config.resolve("no_such_case")
+
+
+BLOCK = """
+import sys
+class Block:                                  # the optional extras [fit] and [sweep] not installed
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("scipy", "dask", "distributed", "bokeh"):
+            raise ImportError(f"No module named {name!r} (blocked)")
+sys.meta_path.insert(0, Block())
+from hemsmc.host import cli
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+def test_without_the_optional_extras_the_generator_and_runs_work(tmp_path):
+    """Only the core dependencies: generate, run (native) and simulate work; fit, identify and sweep say
+    in one line which extra they need (exit 2) and write nothing."""
+    require_tool("cc")
+    env = dict(os.environ, HEMSMC_CACHE=str(tmp_path / "cache"), MPLBACKEND="Agg")
+
+    def hemsmc(*args):
+        return subprocess.run([sys.executable, "-c", BLOCK, *args], cwd=tmp_path, env=env, capture_output=True,
+                              text=True, timeout=300)
+
+    for args in (["generate", "--config", "sampled_case1", "--out", "g"],
+                 ["run", "--config", "sampled_case1", "--set", "simulation.steps=500", "--out", "r", "--no-figures"]):
+        r = hemsmc(*args)
+        assert r.returncode == 0, r.stderr
+    data = tmp_path / "loops.csv"
+    data.write_text("t,E,eps\n" + "".join(f"{k * 1e-3},{1e5 * k},{1e-6 * k}\n" for k in range(1, 200)))
+    for args, extra in ((["fit", "--config", "sampled_case1", "--data", str(data), "--fit", "material.eps_R",
+                          "--out", "f"], "hemsmc[fit]"),
+                        (["identify", "--config", "sampled12_case1", "--native-pty", "--out", "i"], "hemsmc[fit]"),
+                        (["sweep", "--config", "sampled_case1", "--spec", "sweep_case1_densities", "--out", "s"],
+                         "hemsmc[sweep]")):
+        r = hemsmc(*args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and extra in lines[0], (args[0], r.stderr)
+        assert not (tmp_path / args[-1]).exists()

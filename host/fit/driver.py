@@ -73,6 +73,8 @@ def run_fit(cfg: Config, data: LoopData, keys: str, out: Path, nodes: tuple[int,
             seed: int = 0, max_nfev: int = 100, figures: bool = True, report=None, polish_nfev: int = 3,
             max_step: float | None = None) -> dict:
     report = report or (lambda line: tqdm.write(line, file=sys.stderr))
+    from .solve import require_scipy
+    require_scipy()
     wall0 = time.perf_counter()
     params = parse_keys(keys, cfg, model, bounds)
     check_enough(data, len(params), data.source.get("file", "data"))

@@ -12,7 +12,17 @@ import time
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import least_squares
+try:
+    from scipy.optimize import least_squares
+except ImportError:                      # the [fit] extra is not installed
+    least_squares = None
+
+
+def require_scipy() -> None:
+    """FitInputError in one line when the optimiser is not installed."""
+    if least_squares is None:
+        from . import FitInputError
+        raise FitInputError("fitting needs scipy, the [fit] extra: pip install 'hemsmc[fit]'")
 
 from .objective import Objective
 

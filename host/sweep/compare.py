@@ -179,6 +179,7 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
     out = Path(out)
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
+    R.require_dask()
     base_raw = C.to_dict(C.load(base_path, overrides))
     spec = load(spec_path, base_raw)
     from hemsmc.host.inputs import check_out_dir

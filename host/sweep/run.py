@@ -125,7 +125,16 @@ class ResultsWriter:
         self.file.close()
 
 
+def require_dask() -> None:
+    """ConfigError in one line when dask is not installed."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        raise ConfigError("sweeps and comparisons run on dask, the [sweep] extra: pip install 'hemsmc[sweep]'") from None
+
+
 def _client(scheduler: str | None, workers: int | None):
+    require_dask()
     from dask.distributed import Client, LocalCluster
     if scheduler:
         try:
@@ -154,6 +163,7 @@ def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None
     stream = stream or sys.stderr
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
+    require_dask()
     out = Path(out)
     base_raw, spec, done, lay_out = prepare(base_path, overrides, spec_path, out, samples, force)
     pending = [i for i in range(spec.samples) if i not in done]
