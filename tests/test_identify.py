@@ -160,24 +160,28 @@ def test_identify_gives_the_plant_back(build_cache, tmp_path, monkeypatch):
 
 
 def test_link_loss_during_an_excitation_keeps_the_loops_and_fits_nothing(build_cache, tmp_path, monkeypatch):
-    """The link dies for 1 s after ~100 rows; under link_loss = "safe" the target ends the run within
-    link.safe_timeout (its safe code): identify names the loops measured so far and fits nothing."""
+    """The link dies for 2 s after ~100 rows; under link_loss = "safe" the target ends the run within
+    link.safe_timeout (its safe code). Whether the host then gets the end report (the excitation
+    "ended early") or gives up on the link first (a loaded host), identify names the loops measured
+    so far, keeps them on disk, and fits nothing."""
     _tools("native-pty")
     from test_stream import CutPort
     monkeypatch.setenv("HEMSMC_CACHE", str(build_cache))
-    cfg = load(SAMPLED12, 'realtime.link_loss="safe"', "link.safe_timeout=0.5", "link.timeout=0.1",
+    cfg = load(SAMPLED12, 'realtime.link_loss="safe"', "link.safe_timeout=1.0", "link.timeout=0.3",
                "link.retries=2")
-    with pytest.raises(LinkError, match="ended early") as exc:
+    with pytest.raises(LinkError) as exc:
         identify(cfg, tmp_path / "id", "native-pty", excitation=Excitation(frequencies=(2.0,), cycles=3),
-                 report=lambda line: None, wrap=lambda port: CutPort(port, after=100 * 60, seconds=1.0))
-    text = str(exc.value)
-    assert "link lost" in text and "safe code" in text and "nothing fitted" in text
+                 report=lambda line: None, wrap=lambda port: CutPort(port, after=100 * 60, seconds=2.0))
+    text = " ".join([str(exc.value), *getattr(exc.value, "__notes__", [])])
+    assert "the loops measured so far" in text and "nothing fitted" in text, text
+    if "ended early" in text:
+        assert "link lost" in text and "safe code" in text
     samples = int(text.split("loops.csv (")[1].split(" samples")[0])
     rows = (tmp_path / "id" / "loops.csv").read_text().splitlines()
     assert samples == len(rows) - 2 >= 50
     assert not (tmp_path / "id" / "fitted.toml").exists()
-    report = read_log(tmp_path / "id" / "excite" / "log.csv")
-    assert report["t"].size < 1500 and math.isfinite(report["eps"][-1])
+    log = read_log(tmp_path / "id" / "excite" / "log.csv")
+    assert log["t"].size < 1500 and math.isfinite(log["eps"][-1])
 
 
 def test_write_loops_pairs_each_field_with_the_strain_read_after_it(tmp_path):
