@@ -277,6 +277,14 @@ class Plant:
 
 
 STEPS_LEVELS_MAX = 1024      # reference.levels of a steps reference
+
+# A plant config (--plant): the sections the plant takes from it; the controller, the inverse and the
+# firmware take every section from --config. SHARED_KEYS: what both need, equal in the two configs.
+PLANT_SECTIONS = ("material", "densities", "quadrature", "actuator", "initial", "poling", "plant")
+SHARED_KEYS = (("simulation", "h"), ("simulation", "control_period"), ("simulation", "steps"),
+               ("dac", "bits"), ("dac", "field_min"), ("dac", "field_max"), ("dac", "mapping"),
+               ("sensor", "adc_bits"), ("sensor", "gain"), ("sensor", "offset"))
+
 OPTIONAL_SECTIONS = ("plant",)     # may be left out (all keys default); left out of the dict when all are
 
 
@@ -324,6 +332,20 @@ class Config:
     def replace(self, **sections) -> "Config":
         """A copy with whole sections replaced, every value checked again like a file's."""
         return from_dict(to_dict(dataclasses.replace(self, **sections)))
+
+    def with_plant(self, plant: "Config", where: str = "--plant") -> "Config":
+        """The config of the plant that this controller's config runs against: the plant-side sections
+        (PLANT_SECTIONS) of `plant`, everything else of this config. What both need (SHARED_KEYS) must
+        be equal in the two; ConfigError naming the first field that is not (`where`: the option)."""
+        for section, key in SHARED_KEYS:
+            mine, theirs = getattr(getattr(self, section), key), getattr(getattr(plant, section), key)
+            if mine != theirs:
+                raise ConfigError(f"{where}: {section}.{key} = {theirs!r} differs from --config's {mine!r}; "
+                                  f"the plant and the controller share it: make them equal")
+        try:
+            return self.replace(**{s: getattr(plant, s) for s in PLANT_SECTIONS})
+        except ConfigError as exc:
+            raise ConfigError(f"{where} with --config: {exc}") from None
 
 
 _SECTION_TYPES = {
@@ -667,28 +689,28 @@ def from_dict(raw: dict) -> Config:
     return cfg
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
+def parse_override(text: str, option: str = "--set") -> tuple[list[str], Any]:
     """'section.key=value' -> (['section', 'key'], value), value parsed as TOML."""
     if "=" not in text:
-        raise ConfigError(f"--set {text!r}: must be section.key=value")
+        raise ConfigError(f"{option} {text!r}: must be section.key=value")
     path, value_text = text.split("=", 1)
     parts = path.strip().split(".")
     if len(parts) != 2 or not all(parts):
-        raise ConfigError(f"--set {text!r}: the key must be section.key")
+        raise ConfigError(f"{option} {text!r}: the key must be section.key")
     try:
         value = tomllib.loads(f"v = {value_text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = value_text.strip()  # a bare word is a string, e.g. law=discrete
     except RecursionError:
-        raise ConfigError(f"--set {path.strip()}: value nested too deeply") from None
+        raise ConfigError(f"{option} {path.strip()}: value nested too deeply") from None
     return parts, value
 
 
-def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+def apply_overrides(raw: dict, overrides: list[str], option: str = "--set") -> dict:
     raw = json.loads(json.dumps(raw))  # deep copy of plain data
     for text in overrides or []:
-        (section, key), value = parse_override(text)
-        set_key(raw, section, key, value, f"--set {text!r}")
+        (section, key), value = parse_override(text, option)
+        set_key(raw, section, key, value, f"{option} {text!r}")
     return raw
 
 
@@ -743,14 +765,16 @@ def read_toml(path: str | Path, option: str = "--config") -> dict:
     return _parse_toml(read_text_file(Path(path), option, ConfigError), str(path))
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Config:
-    """Read, override and validate a TOML config (a path or a shipped config's name)."""
-    path = resolve(path)
-    raw = read_toml(path)
+def load(path: str | Path, overrides: list[str] | None = None, option: str = "--config",
+         set_option: str = "--set") -> Config:
+    """Read, override and validate a TOML config (a path or a shipped config's name); `option` and
+    `set_option` name the file's and the overrides' options in errors."""
+    path = resolve(path, option)
+    raw = read_toml(path, option)
     ref = raw.get("reference")
     if isinstance(ref, dict) and isinstance(ref.get("file"), str):   # relative to the config file
         ref["file"] = str((path.parent / ref["file"]).resolve())
-    raw = apply_overrides(raw, overrides or [])
+    raw = apply_overrides(raw, overrides or [], set_option)
     ref = raw.get("reference")
     if isinstance(ref, dict) and isinstance(ref.get("file"), str):   # an override: relative to here
         ref["file"] = str(Path(ref["file"]).resolve())

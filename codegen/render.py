@@ -158,10 +158,11 @@ def target_sine(cfg: Config):
 
 
 def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
-             example: bool = False, vplant: bool = False) -> Generated:
+             example: bool = False, vplant: bool = False, plant_cfg: Config | None = None) -> Generated:
     """All generated files for cfg (the core and the real-time constants; with `plant`, the host plant
     and closed loop; with `example`, hemsmc_example.c; with `vplant`, the MCU's virtual actuator,
-    codegen/vplant.py)."""
+    codegen/vplant.py). `plant_cfg`: the config of the plant and the virtual actuator when it is not
+    cfg (Config.with_plant: the plant config's material, densities, actuator, ...); the core is cfg's."""
     real = cfg.firmware.real
     size = real_size(cfg)
     t = tables if tables is not None else choose_core_tables(cfg)
@@ -175,10 +176,10 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
     names = CORE_FILES + REALTIME_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
     ctx["rt"] = realtime_context(cfg)
     if plant:
-        ctx["p"] = plant_context(cfg)
+        ctx["p"] = plant_context(plant_cfg or cfg)
     if vplant:
         from . import vplant as vplant_mod
-        vt = vplant_mod.build_vplant_tables(cfg)
+        vt = vplant_mod.build_vplant_tables(plant_cfg or cfg)
         ctx.update(v=vt, vc=vt.core)
         names += vplant_mod.FILES
     env = environment(real)
@@ -190,6 +191,8 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
                   map_pitch_codes=t.pitch, code_range=[t.code_lo, t.code_hi], start_code=t.start_code,
                   flash_bytes=t.flash_bytes(size), ram_bytes=t.ram_bytes(size),
                   max_trials=t.max_trials)
+    if plant_cfg is not None:
+        report["plant_config_hash"] = plant_cfg.hash()
     if vplant:
         report["vplant"] = dict(n_Fc=vt.core.n_Fc, n_EI=vt.core.n_EI, forward_error=vt.core.forward_error,
                                 flash_bytes=vt.flash_bytes(size))

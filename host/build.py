@@ -115,16 +115,19 @@ def board_profile(cfg: Config, target: str, profile=None):
     return profile
 
 
-def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=None) -> Build:
+def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=None,
+          plant: Config | None = None) -> Build:
     """Generate and compile (or reuse the cached build of) cfg for `target`; `tables`: the core's
-    tables (codegen.tables.choose_core_tables of cfg) when the caller has them. An stm32f405 image
+    tables (codegen.tables.choose_core_tables of cfg) when the caller has them; `plant`: the config of
+    the simulated plant (the native plant, the virtual actuator) when it is not cfg (Config.with_plant). An stm32f405 image
     is for the board QEMU models (netduinoplus2); generate --board builds for another."""
     if target not in BINARIES:
         raise BuildError(f"target {target!r}: must be one of {', '.join(map(repr, BINARIES))}")
     profile = board_profile(cfg, target)
     cc = find_compiler(target)
     extra = sanitize_flags() if target in HOST_TARGETS else []
-    key = hashlib.sha256(f"{cfg.hash()}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
+    plant_key = f"|plant {plant.hash()}" if plant is not None else ""
+    key = hashlib.sha256(f"{cfg.hash()}{plant_key}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
     directory = Path(cache or cache_root()) / f"{target}-{key}"
     binary = directory / BINARIES[target]
     report_path = directory / "gen" / "hemsmc_report.json"
@@ -132,7 +135,7 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
         return Build(target, directory, binary, json.loads(report_path.read_text()))
     # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read
     gen = render.generate(cfg, plant=(target in HOST_TARGETS), vplant=(target in VIRTUAL_ACTUATOR_TARGETS),
-                          tables=tables)
+                          tables=tables, plant_cfg=plant)
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render.write(gen, tmp / "gen")

@@ -37,6 +37,32 @@ def _add_config(p: argparse.ArgumentParser) -> None:
                    help="override a config value (repeatable), e.g. --set controller.law=discrete")
 
 
+def _add_plant(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", default=None, metavar="PLANT.toml",
+                   help="the plant's config (a path or a shipped name): the simulated plant takes its material, "
+                        "densities, quadrature, actuator, initial, poling and [plant] from it, the controller "
+                        "everything from --config (default: the plant is --config's model)")
+    p.add_argument("--plant-set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a value of the --plant config (repeatable)")
+
+
+def _plant(args, cfg: config_mod.Config):
+    """The PlantSpec of --plant (host/engines.py), checked against cfg; None without --plant."""
+    if getattr(args, "plant", None) is None:
+        if getattr(args, "plant_set", None):
+            raise UsageError(f"--plant-set {args.plant_set[0]!r}: needs --plant PLANT.toml")
+        return None
+    from .engines import PlantSpec
+    try:
+        plant = config_mod.load(args.plant, args.plant_set, option="--plant", set_option="--plant-set")
+    except ConfigError as exc:
+        text = str(exc)
+        raise ConfigError(text if text.startswith("--plant") else f"--plant {args.plant}: {text}") from None
+    spec = PlantSpec(plant, Path(args.plant).stem)
+    cfg.with_plant(plant, f"--plant {args.plant}")      # the two configs agree, before anything runs
+    return spec
+
+
 def _add_scheme(p: argparse.ArgumentParser, hil: bool = False) -> None:
     if hil:
         p.add_argument("--scheme", choices=("sampled",), default=None,
@@ -48,8 +74,9 @@ def _add_scheme(p: argparse.ArgumentParser, hil: bool = False) -> None:
 
 
 def _add_run_args(p: argparse.ArgumentParser, hil: bool = False) -> None:
-    """--config, --set, --scheme, --out, --no-figures: the arguments of every closed-loop run."""
+    """--config, --set, --plant, --scheme, --out, --no-figures: the arguments of every closed-loop run."""
     _add_config(p)
+    _add_plant(p)
     _add_scheme(p, hil)
     _add_out(p)
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -63,7 +90,8 @@ def _add_out(p: argparse.ArgumentParser, help: str = "output directory") -> None
 
 
 # what does not change a run's outputs (or is in the config hash): the same run on another port is the same run
-_NOT_IDENTITY = ("out", "force", "no_figures", "no_html", "func", "command", "config", "set", "port")
+_NOT_IDENTITY = ("out", "force", "no_figures", "no_html", "func", "command", "config", "set", "port", "plant",
+                 "plant_set")
 
 
 def _claim(args, config_hash, resume: bool = False, own: tuple = (), identity: dict | None = None):
@@ -72,12 +100,15 @@ def _claim(args, config_hash, resume: bool = False, own: tuple = (), identity: d
     if identity is None:
         identity = {k: v for k, v in vars(args).items() if k not in _NOT_IDENTITY}
         identity["config_hash"] = config_hash
+        if getattr(args, "plant", None) is not None:
+            identity["plant_config_hash"] = config_mod.load(args.plant, args.plant_set).hash()
     return claim(Path(args.out), args.command, identity, args.force, resume, own)
 
 
 def _run_engine(args, engine, scheme=None) -> dict:
     from .run import run_to_dir
     cfg = _load(args)
+    engine.plant = _plant(args, cfg)
     with _claim(args, cfg.hash()) as claim:
         metrics = run_to_dir(cfg, engine, Path(args.out), scheme or args.scheme,
                              figures=not args.no_figures, case=Path(args.config).stem)
@@ -181,11 +212,12 @@ def cmd_stream(args) -> int:
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
     cfg = _load(args)
     _warn_law(args, cfg)
+    plant = _plant(args, cfg)
     wrap = _fault_wrapper(args)
     with _claim(args, cfg.hash()) as claim:
         try:
             m = run_stream(cfg, Path(args.out), mode, args.port, args.reference, not args.no_figures,
-                           periods=args.periods, wrap=wrap, case=Path(args.config).stem)
+                           periods=args.periods, wrap=wrap, case=Path(args.config).stem, plant=plant)
         except StreamUsageError as exc:
             raise UsageError(str(exc)) from None
         if "max_rel_err_settled" in m:
@@ -319,8 +351,10 @@ def cmd_calibrate(args) -> int:
         raise UsageError(f"--max-iter {args.max_iter}: must be >= 1 and <= 1000")
     if args.start is not None and not (np.isfinite(args.start) and 0 < args.start <= 1e6):
         raise UsageError(f"--start {args.start!r}: must be > 0 and <= 1e+06 (1/s), as controller.e_max")
+    engine = ENGINES[args.engine]()
+    engine.plant = _plant(args, cfg)
     with _claim(args, cfg.hash()) as claim:
-        result = calibrate_e_max(cfg, ENGINES[args.engine](), out, args.scheme, margin=args.margin,
+        result = calibrate_e_max(cfg, engine, out, args.scheme, margin=args.margin,
                                  max_iter=args.max_iter, start=args.start, case=Path(args.config).stem)
         result.pop("metrics")
         result.pop("config")
@@ -503,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("stream", help="real-time run: the firmware closes the loop on its own timer, "
                                       "the host streams the reference and logs the telemetry")
     _add_config(p)
+    _add_plant(p)
     _add_out(p)
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--reference", choices=("stream", "target", "table"), default=None,
@@ -536,6 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="find e_max by re-running until b*max|e| <= e_max")
     _add_config(p)
+    _add_plant(p)
     _add_scheme(p)
     _add_out(p, "output directory (last run + calibration.json)")
     p.add_argument("--margin", type=float, default=0.02,

@@ -6,7 +6,8 @@
   record per control period, read in bulk (no framing, no lockstep).
 * a controller on a link (HIL, host/hil.py) — the firmware's core; the plant is the numpy reference.
 
-Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats``.
+Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats``, and ``plant``: a
+:class:`PlantSpec` (--plant: the plant is not the controller's model) or None (the plant is cfg's).
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import select
 import struct
 import subprocess
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +24,8 @@ import numpy as np
 from hemsmc.codegen.config import Config, ConfigError
 from hemsmc.codegen.science.plant import PlantConstants
 from hemsmc.codegen.science.control import ReferenceController
-from hemsmc.codegen.science.simulate import (LOG_COLUMNS, RunStats, paper_refused, reference_strain, reference_strains,
-                                     run)
+from hemsmc.codegen.science.simulate import (LOG_COLUMNS, Plant, RunStats, paper_refused, reference_strain,
+                                     reference_strains, run)
 
 from .link import protocol as P
 from .build import build
@@ -36,6 +38,23 @@ _BATCH_HEAD = [("status", "u1"), ("evaluations", "u1"), ("cycle", "u1"), ("cap",
                ("s", "<f8"), ("eps_mat_est", "<f8"), ("residual_kept", "<f8")]
 
 
+@dataclass(frozen=True)
+class PlantSpec:
+    """A plant config (--plant, --plant-set), as loaded: the plant's side of a run (Config.with_plant)."""
+    config: Config
+    name: str                 # for titles: the file's stem
+
+    def metrics(self, cfg: Config) -> dict:
+        """What a run's metrics.json records of its plant."""
+        return dict(plant=self.name, plant_config_hash=self.config.hash(),
+                    plant_is_model=plant_of(cfg, self).hash() == cfg.hash())
+
+
+def plant_of(cfg: Config, plant: PlantSpec | None) -> Config:
+    """The config of the plant a run of cfg steps: cfg itself, or cfg with the plant config's sections."""
+    return cfg if plant is None else cfg.with_plant(plant.config)
+
+
 def batch_dtype(period: int) -> np.dtype:
     """One record of firmware/boards/host/sim_batch.c: a control period."""
     return np.dtype(_BATCH_HEAD + [("eps", "<f8", (period,)), ("eps_mat", "<f8", (period,))])
@@ -44,11 +63,15 @@ def batch_dtype(period: int) -> np.dtype:
 class ReferenceEngine:
     name = "numpy"
 
+    def __init__(self, plant: PlantSpec | None = None):
+        self.plant = plant
+
     def prepare(self, cfg: Config) -> None:
         """Work done before the run is timed (nothing for numpy)."""
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
-        return run(cfg, ReferenceController(cfg), on_row, scheme=scheme, progress=progress)
+        plant = Plant(plant_of(cfg, self.plant)) if self.plant else None
+        return run(cfg, ReferenceController(cfg), on_row, scheme=scheme, plant=plant, progress=progress)
 
     def core_info(self, cfg: Config) -> dict:
         """Real type and node counts of the inverse model that computed the control."""
@@ -57,12 +80,15 @@ class ReferenceEngine:
         return dict(real="double", core_n_Fc=int(nodes.Fc_axis.size), core_n_EI=int(nodes.EI_axis.size))
 
 
-def built(cfg: Config, target: str, cache: Path | None, label: str, last=None):
-    """build() of cfg for target, said as a phase; `last` (the previous result) is reused for the same config."""
-    if last is not None and last[0] == cfg.hash():
+def built(cfg: Config, target: str, cache: Path | None, label: str, last=None, plant: PlantSpec | None = None):
+    """build() of cfg for target (its simulated plant the plant config's, given one), said as a phase;
+    `last` (the previous result) is reused for the same configs."""
+    pcfg = plant_of(cfg, plant) if plant else None
+    key = (cfg.hash(), pcfg.hash()) if pcfg else cfg.hash()
+    if last is not None and last[0] == key:
         return last
     with phase(f"{label}: generate and compile the {target} build (cached by config hash)"):
-        return cfg.hash(), build(cfg, target, cache)
+        return key, build(cfg, target, cache, plant=pcfg)
 
 
 def core_info_of(report: dict) -> dict:
@@ -73,14 +99,15 @@ def core_info_of(report: dict) -> dict:
 class NativeEngine:
     name = "native"
 
-    def __init__(self, cache: Path | None = None):
+    def __init__(self, cache: Path | None = None, plant: PlantSpec | None = None):
         self.cache = cache
+        self.plant = plant
         self._built = None
 
     def prepare(self, cfg: Config) -> Path:
         """Generate and compile (cached by hash): not part of the timed run. The last build is kept,
         so the run itself does not even check the build cache again."""
-        self._built = built(cfg, "sim", self.cache, self.name, self._built)
+        self._built = built(cfg, "sim", self.cache, self.name, self._built, self.plant)
         return self._built[1].binary
 
     def core_info(self, cfg: Config) -> dict:
@@ -88,8 +115,8 @@ class NativeEngine:
 
     def periods(self, cfg: Config, scheme: str):
         """Run the batch process; yields arrays of period records (batch_dtype) as they arrive."""
-        if scheme == "paper" and PlantConstants.of(cfg).dynamic:
-            raise ConfigError(paper_refused(cfg))
+        if scheme == "paper" and PlantConstants.of(plant_of(cfg, self.plant)).dynamic:
+            raise ConfigError(paper_refused(plant_of(cfg, self.plant)))
         binary = self.prepare(cfg)          # kept from run_to_dir's prepare
         sim, n = cfg.simulation, cfg.simulation.control_period
         count = sim.steps // n

@@ -15,7 +15,7 @@ from hemsmc.codegen.config import Config
 from hemsmc.codegen.science.simulate import Plant, RunStats, run
 
 from .build import BuildError
-from .engines import built, core_info_of
+from .engines import built, core_info_of, plant_of
 from .progress import phase
 from .link.protocol import CLOCK_SOURCES, ProtocolError
 from .link.session import Link, LinkError, RemoteController, explain_failure, real_name
@@ -49,13 +49,14 @@ class HilEngine:
     """An engine (host/engines.py) whose controller is firmware on a link."""
 
     def __init__(self, mode: str, port: str | None = None, cache: Path | None = None,
-                 wrap=None, target: str = "mps2-an386"):
+                 wrap=None, target: str = "mps2-an386", plant=None):
         if mode not in ("port", "qemu", "native-pty"):
             raise ValueError(f"mode {mode!r}")
         self.mode, self.port_url, self.cache = mode, port, cache
         self.target = target          # the MCU board QEMU runs (host/link/qemu.py MACHINES)
         self.name = {"port": "hil-port", "qemu": "hil-qemu", "native-pty": "hil-native-pty"}[mode]
         self.wrap = wrap              # optional port wrapper: fault injection (host/link/faults.py)
+        self.plant = plant            # a PlantSpec (host/engines.py): the plant is not the controller's model
         self.link_stats = None
         self.image = None
         self.hello = None
@@ -66,7 +67,7 @@ class HilEngine:
         """Build (cached by hash) the image for cfg; nothing to build for a real port."""
         if self.mode != "port":
             self._built = built(cfg, self.target if self.mode == "qemu" else "host", self.cache, self.name,
-                                self._built)
+                                self._built, self.plant)
             self.image = self._built[1]
 
     def core_info(self, cfg: Config) -> dict:
@@ -113,7 +114,8 @@ class HilEngine:
             try:
                 controller = RemoteController(link, cfg, self.name)
                 self.hello = controller.hello
-                return run(cfg, controller, on_row, scheme="sampled", plant=Plant(cfg), progress=progress)
+                return run(cfg, controller, on_row, scheme="sampled", plant=Plant(plant_of(cfg, self.plant)),
+                           progress=progress)
             except (LinkError, ProtocolError) as exc:
                 raise explain_failure(exc, proc) from exc
             finally:

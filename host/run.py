@@ -43,6 +43,8 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
     metrics = compute_metrics(cfg, read_log(out_dir / "log.csv"), stats, wall, engine.name, scheme, case)
     if hasattr(engine, "core_info"):
         metrics.update(engine.core_info(cfg))
+    if getattr(engine, "plant", None) is not None:          # --plant: the plant's config, not cfg
+        metrics.update(engine.plant.metrics(cfg))
     link = getattr(engine, "link_stats", None)
     if link:
         metrics["link"] = link

@@ -37,6 +37,14 @@ def core_label(m: dict) -> str:
     return f"{m['real']} {'core' if m.get('engine') != 'numpy' else 'inverse'}{nodes}"
 
 
+def plant_label(m: dict) -> str:
+    """'plant plant_case1_stack ≠ model' for a run whose plant config (--plant) is not the controller's
+    model; nothing for a run without one, or one whose plant is the model."""
+    if not m.get("plant") or m.get("plant_is_model"):
+        return ""
+    return f"plant {m['plant']} ≠ model"
+
+
 def run_title(m: dict) -> str:
     """Figure title of a run: case, scheme, law, m, control rate, e_max, and who computed it."""
     if not m:
@@ -46,6 +54,8 @@ def run_title(m: dict) -> str:
     if m.get("e_max") is not None:
         parts.append(f"e_max {m['e_max']:.5g}")
     who = m.get("engine", "?") + (f" ({core_label(m)})" if core_label(m) else "")
+    if plant_label(m):
+        who += f" · {plant_label(m)}"
     return " · ".join(p for p in parts if p) + "\n" + who
 
 
@@ -77,7 +87,8 @@ def run_line(m: dict) -> str:
     """One line of a finished run for the terminal."""
     head = " · ".join(p for p in (case_label(m.get("case")), m.get("engine"), f"{m.get('scheme')} scheme",
                                   law_label(m.get("law")), f"m = {m.get('dac_bits')}",
-                                  f"{rate_label(m.get('control_rate_hz'))} control", core_label(m)) if p)
+                                  f"{rate_label(m.get('control_rate_hz'))} control", core_label(m),
+                                  plant_label(m)) if p)
     return (f"{head}: max rel err settled {percent(m['max_rel_err_settled'])}, rms {percent(m['rms_rel_err'])}, "
             f"{range_error_text(m)}"
             f"max|e| settled {m['max_abs_inv_err_settled']:.3g} ({bound_text(m)}), "

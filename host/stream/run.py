@@ -152,8 +152,9 @@ class _Logs:
 def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, reference: str | None = None,
                figures: bool = True, cache: Path | None = None, periods: int | None = None,
                period_us: int = 0, wrap=None, starve_after: int | None = None, progress: bool = True,
-               case: str = "", excitation: tuple[int, list] | None = None) -> dict:
+               case: str = "", excitation: tuple[int, list] | None = None, plant=None) -> dict:
     """A real-time run of cfg on the target of `mode` ('port', 'qemu', 'native-pty'); returns the metrics.
+    `plant`: a PlantSpec (host/engines.py) whose config the target's virtual actuator is built from.
 
     `periods` (default: the config's run, simulation.steps / control_period), `period_us` (default 0:
     the config's period; shorter ones make overruns), `wrap` (a port wrapper: fault injection) and
@@ -164,9 +165,11 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
     reference = "excite" if excitation is not None else (reference or cfg.realtime.reference)
     if reference not in P.RT_SOURCES:
         raise StreamUsageError(f"--reference {reference}: must be one of {', '.join(P.RT_SOURCES)}")
-    if not cfg.plant.ideal:
+    from ..engines import plant_of
+    pcfg = plant_of(cfg, plant)
+    if not pcfg.plant.ideal:
         from hemsmc.codegen.config import to_dict
-        key = next(iter(to_dict(cfg)["plant"]))
+        key = next(iter(to_dict(pcfg)["plant"]))
         raise StreamUsageError(f"plant.{key}: a real-time run's plant is the target's (its virtual actuator or "
                                f"the real stage), which has none of the [plant] options; allowed: hil, run, "
                                f"simulate (they simulate the plant here)")
@@ -186,7 +189,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
         if not 2 <= len(plan[1]) <= cfg.realtime.table:
             raise StreamUsageError(f"excitation: {len(plan[1])} table entries; the target holds 2 .. "
                                    f"{cfg.realtime.table} (realtime.table)")
-    engine = HilEngine(mode, port, cache)
+    engine = HilEngine(mode, port, cache, plant=plant)
     engine.name = f"stream-{mode}"
     from ..link import qemu
     engine.qemu_shift = qemu.REALTIME_SHIFT
@@ -332,6 +335,8 @@ def _metrics(cfg, out_dir, engine, sess, ack, report, mode, reference, periods, 
         m = compute_metrics(cfg, {c: log[c][ok] for c in LOG_COLUMNS}, None, wall, f"stream-{mode}", "sampled",
                             case)
     m.update(case=case, **engine.core_info(cfg))
+    if engine.plant is not None:
+        m.update(engine.plant.metrics(cfg))
     m.update(engine=f"stream-{mode}", scheme="sampled", reference=reference, interrupted=interrupted,
              ended_by=P.RT_REASONS.get(report.get("reason"), "unknown") if not interrupted else "interrupted",
              periods_wanted=periods, periods=report.get("periods"), updates=report.get("updates"),
