@@ -193,3 +193,27 @@ def test_bad_plant_input_names_the_option(tmp_path):
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert r.stderr.startswith(line), r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_hil_qemu_and_native_pty_give_the_same_codes_against_the_plant(build_cache, tmp_path):
+    """hil --plant on QEMU's M4 and on the host build over a pty: the same float core, the same plant
+    (the plant config's, simulated here): the same codes; the model's plant gives others."""
+    require_tool("cc")
+    require_tool("arm-none-eabi-gcc")
+    require_tool("qemu-system-arm")
+    import os
+    env = dict(os.environ, HEMSMC_CACHE=str(build_cache))
+    args = ["--config", "sampled12_case1", "--set", "simulation.steps=400", "--set", "link.timeout=1.0",
+            "--set", "link.safe_timeout=5.0", "--no-figures"]
+    plant = ["--plant", "plant_case1_stack", "--plant-set", "simulation.steps=400"]
+    logs, said = {}, {}
+    for name, extra in [("qemu", ["--qemu", *plant]), ("pty", ["--native-pty", *plant]), ("model", ["--native-pty"])]:
+        r = hemsmc("hil", *args, *extra, "--out", str(tmp_path / name), env=env)
+        assert r.returncode == 0, r.stderr
+        logs[name], said[name] = read_log(tmp_path / name / "log.csv"), r.stdout
+    assert "plant plant_case1_stack ≠ model" in said["qemu"] and "≠ model" not in said["model"]
+    m = json.loads((tmp_path / "qemu" / "metrics.json").read_text())
+    assert m["plant_config_hash"] == load(STACK, "simulation.steps=400").hash() and m["engine"] == "hil-qemu"
+    np.testing.assert_array_equal(logs["qemu"]["dac_code"], logs["pty"]["dac_code"])
+    np.testing.assert_array_equal(logs["qemu"]["eps"], logs["pty"]["eps"])
+    assert not np.array_equal(logs["pty"]["dac_code"], logs["model"]["dac_code"])
