@@ -424,17 +424,20 @@ def cmd_configs(args) -> int:
 
 def cmd_sweep(args) -> int:
     from .sweep.run import SWEEP_OUTPUTS, run_sweep
-    _load(args)
+    plant = _plant(args, _load(args))
     # resume: a sweep's own outputs stay, sweep.json decides (another spec or base config: --force)
     with _claim(args, None, resume=True, own=SWEEP_OUTPUTS, identity={}):
         run_sweep(args.config, args.set, args.spec, Path(args.out), scheduler=args.scheduler,
-                  workers=args.workers, samples=args.samples, force=args.force)
+                  workers=args.workers, samples=args.samples, force=args.force,
+                  plant=plant.config if plant else None)
     return 0
 
 
 def cmd_tune(args) -> int:
     from .tune import tune
-    report = tune(_load(args), args.law, Path(args.out), log=lambda text: print(text, file=sys.stderr))
+    cfg = _load(args)
+    report = tune(cfg, args.law, Path(args.out), log=lambda text: print(text, file=sys.stderr),
+                  plant=_plant(args, cfg))
     if not report["found"]:
         print(f"tune: no gains held the robustness constraint in {report['runs']} runs; see "
               f"{Path(args.out) / 'tune_report.json'}")
@@ -450,8 +453,9 @@ def cmd_tune(args) -> int:
 
 def cmd_compare(args) -> int:
     from .sweep.compare import run_compare
+    plant = _plant(args, _load(args))
     counts = run_compare(args.config, args.set, args.spec, Path(args.out), scheduler=args.scheduler,
-                         workers=args.workers, force=args.force)
+                         workers=args.workers, force=args.force, plant_config=plant.config if plant else None)
     print(f"compare: {counts['ok']} runs ok, {counts['failed']} failed; report {Path(args.out) / 'summary.md'}")
     return 0 if not counts["failed"] else 1
 
@@ -460,6 +464,7 @@ def _add_compare_parser(sub) -> None:
     p = sub.add_parser("compare", help="compare laws x references x rates x plants on dask (tuned PI baselines "
                                        "first) -> results.csv, summary.md with the table, figures")
     _add_config(p)
+    _add_plant(p)
     p.add_argument("--spec", required=True, help="compare spec TOML (see configs/compare_case1.toml)")
     p.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
@@ -487,6 +492,7 @@ def _add_tune_parser(sub) -> None:
     p = sub.add_parser("tune", help="tune a PI baseline's gains on the config's reference (robust to the "
                                     "loop's gain +-30 %%) -> tuned.toml, tune_report.json")
     _add_config(p)
+    _add_plant(p)
     p.add_argument("--law", required=True, choices=("pi", "pi_feedforward"), help="the baseline to tune")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=cmd_tune)
@@ -609,6 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sweep", help="robustness sweep on dask: one run per sample -> results.csv, summary.md")
     _add_config(p)
+    _add_plant(p)
     p.add_argument("--spec", required=True, help="sweep spec TOML (see configs/sweep_case1_densities.toml)")
     p.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler, e.g. tcp://host:8786 "

@@ -117,7 +117,7 @@ def config_with(cfg: Config, law: str, kp: float, ki: float) -> Config:
     return C.from_dict(raw)
 
 
-def native_evaluator(cfg: Config, law: str, cache: Path | None = None):
+def native_evaluator(cfg: Config, law: str, cache: Path | None = None, plant=None):
     """(kp, ki T, loop gain) -> (settled rms and max error as fractions of the range, status), by a run
     of the native build (the generated C) in the sampled scheme, the gains times the loop gain."""
     from .log import loop_status
@@ -129,17 +129,18 @@ def native_evaluator(cfg: Config, law: str, cache: Path | None = None):
     def evaluate(kp: float, ki_t: float, gain: float):
         c = config_with(cfg, law, kp * gain, ki_t * gain / period)
         try:
-            m, _ = native_metrics(c, "sampled", cache)
+            m, _ = native_metrics(c, "sampled", cache, plant)
         except TargetLost:            # the host's load stalled the batch process past the link timeout:
             evaluate.lost += 1        # once more (counted in the report), a second loss ends the tune
-            m, _ = native_metrics(c, "sampled", cache)
+            m, _ = native_metrics(c, "sampled", cache, plant)
         return m["rms_range_err_settled"], m["max_range_err_settled"], loop_status(m)
     evaluate.lost = 0
     return evaluate
 
 
-def tune(cfg: Config, law: str, out: Path, cache: Path | None = None, log=print) -> dict:
-    """Tune, write out/tuned.toml (a complete config) and out/tune_report.json; returns the report."""
+def tune(cfg: Config, law: str, out: Path, cache: Path | None = None, log=print, plant=None) -> dict:
+    """Tune, write out/tuned.toml (a complete config) and out/tune_report.json; returns the report.
+    `plant`: a PlantSpec (host/engines.py, --plant): the runs' plant, not cfg's model."""
     if law not in LAWS:
         raise ConfigError(f"--law {law}: must be one of {', '.join(LAWS)}")
     from .inputs import check_out_dir, output_dir
@@ -147,7 +148,7 @@ def tune(cfg: Config, law: str, out: Path, cache: Path | None = None, log=print)
     check_out_dir(out)
     period = cfg.simulation.h * cfg.simulation.control_period
     start = time.perf_counter()
-    evaluate = native_evaluator(cfg, law, cache)
+    evaluate = native_evaluator(cfg, law, cache) if plant is None else native_evaluator(cfg, law, cache, plant)
     best, s = search(evaluate, log=log)
     wall = time.perf_counter() - start
     report = dict(law=law, base_config_hash=cfg.hash(), reference_kind=cfg.reference.kind,
@@ -159,6 +160,8 @@ def tune(cfg: Config, law: str, out: Path, cache: Path | None = None, log=print)
                   derivative="not tuned (kd = 0)", engine="native", scheme="sampled", wall_s=wall,
                   runs=len(s.trials), runs_lost_and_rerun=getattr(evaluate, "lost", 0), found=best is not None,
                   trials=[dict(t.__dict__) for t in s.trials.values()])
+    if plant is not None:
+        report["plant_config_hash"] = plant.config.hash()
     if best is not None:
         tuned = config_with(cfg, law, best.kp, best.ki_t / period)
         robust = {g: s.trials[(round(best.kp, 12), round(best.ki_t, 12), g)] for g in ROBUST_GAINS}

@@ -217,3 +217,62 @@ def test_hil_qemu_and_native_pty_give_the_same_codes_against_the_plant(build_cac
     np.testing.assert_array_equal(logs["qemu"]["dac_code"], logs["pty"]["dac_code"])
     np.testing.assert_array_equal(logs["qemu"]["eps"], logs["pty"]["eps"])
     assert not np.array_equal(logs["pty"]["dac_code"], logs["model"]["dac_code"])
+
+
+def test_a_sweep_runs_every_sample_against_the_plant(tmp_path, monkeypatch):
+    """sweep --plant: each sample's keys apply to the base and to the plant config; the rows on the
+    cluster are the serial runs against that plant, and sweep.json keeps the plant: the same --out
+    without it (or with another) is refused."""
+    require_tool("cc")
+    from hemsmc.host.sweep import spec as S
+    from hemsmc.host.sweep.run import SweepRefused, read_results, run_sweep
+    from hemsmc.host.sweep.sample import run_sample
+    from test_sweep import BASE, NOT_COMPARED, SMALL, base_raw, write_spec
+    monkeypatch.setenv("HEMSMC_CACHE", str(tmp_path / "cache"))
+    plant = load(BASE, *SMALL, "densities.Fc_median=1.44e5", "material.eps_R=[3.9423e-4, 3.9423e-4, -1.7e-4]")
+    spec_path, out = write_spec(tmp_path, 2), tmp_path / "out"
+    assert run_sweep(BASE, SMALL, spec_path, out, workers=1, report=False, plant=plant) == dict(ok=2, failed=0, ran=2)
+    rows = read_results(out / "results.csv")
+    spec = S.load(spec_path, base_raw())
+    for i in (0, 1):
+        serial = run_sample(base_raw(), spec, i, str(tmp_path / "cache"), plant_raw=to_dict(plant))
+        model = run_sample(base_raw(), spec, i, str(tmp_path / "cache"))
+        assert serial["status"] == "ok"
+        for c in spec.metrics:
+            v = serial[c]
+            assert rows[i][c] == (repr(v) if isinstance(v, float) else str(v).lower() if isinstance(v, bool)
+                                  else str(v)), c
+        assert serial["max_rel_err_settled"] != model["max_rel_err_settled"]          # the plant acted
+    assert json.loads((out / "sweep.json").read_text())["plant_config_hash"] == plant.hash()
+    with pytest.raises(SweepRefused, match="another plant config"):
+        run_sweep(BASE, SMALL, spec_path, out, workers=1, report=False)
+
+
+def test_compare_and_tune_run_against_the_plant(tmp_path, monkeypatch):
+    """compare --plant: each combination's keys (its [plants] options too) apply to the plant config;
+    a row is the serial run of its sample against that plant. tune --plant: its runs are the plant's."""
+    require_tool("cc")
+    from hemsmc.host.sweep import compare as CP
+    from hemsmc.host.sweep.run import read_results
+    from hemsmc.host.sweep.sample import native_metrics, run_sample
+    from hemsmc.host.tune import config_with, native_evaluator
+    from test_compare import BASE, SMALL, base_raw
+    monkeypatch.setenv("HEMSMC_CACHE", str(tmp_path / "cache"))
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text('[laws.smc]\n"controller.law" = "discrete"\n[references.sine]\n[rates."1 kHz"]\n'
+                         '[plants.ideal]\n[plants.noisy]\n"plant.noise_sigma" = 2e-8\n')
+    plant = load(BASE, *SMALL, "densities.sigma_I=3e5", "material.eps_R=[3.9423e-4, 3.9423e-4, -1.7e-4]")
+    counts = CP.run_compare(BASE, SMALL, spec_path, tmp_path / "out", workers=1, plant_config=plant)
+    assert counts == dict(ok=2, failed=0, ran=2)
+    spec = CP.load(spec_path, base_raw())
+    for i, r in read_results(tmp_path / "out" / "results.csv").items():
+        serial = run_sample(base_raw(), spec, i, str(tmp_path / "cache"), plant_raw=to_dict(plant))
+        model = run_sample(base_raw(), spec, i, str(tmp_path / "cache"))
+        assert repr(serial["rms_range_err_settled"]) == r["rms_range_err_settled"]
+        assert serial["rms_range_err_settled"] != model["rms_range_err_settled"]
+    cfg, spec_ = load(BASE, *SMALL), PlantSpec(plant, "p")
+    period = cfg.simulation.h * cfg.simulation.control_period
+    rms = native_evaluator(cfg, "pi", tmp_path / "cache", spec_)(0.3, 0.5, 1.0)[0]
+    c = config_with(cfg, "pi", 0.3, 0.5 / period)
+    assert rms == native_metrics(c, "sampled", tmp_path / "cache", spec_)[0]["rms_range_err_settled"]
+    assert rms != native_metrics(c, "sampled", tmp_path / "cache")[0]["rms_range_err_settled"]

@@ -159,21 +159,25 @@ def load(path, base_raw: dict) -> CompareSpec:
     return from_dict(C.read_toml(C.resolve(path, "--spec"), "--spec"), base_raw)
 
 
-def tune_cell(raw: dict, law: str, out: str, cache: str | None = None) -> dict:
-    """One tune on a worker; a tune already in `out` of the same config is reused."""
+def tune_cell(raw: dict, law: str, out: str, cache: str | None = None, plant_raw: dict | None = None) -> dict:
+    """One tune on a worker; a tune already in `out` of the same config (and plant config) is reused."""
+    from hemsmc.host.engines import PlantSpec
     from hemsmc.host.tune import tune
     cfg = C.from_dict(raw)
+    plant = PlantSpec(C.from_dict(plant_raw), "plant") if plant_raw is not None else None
     report_path = Path(out) / "tune_report.json"
     if report_path.exists():
         old = json.loads(report_path.read_text())
-        if old.get("base_config_hash") == cfg.hash():
+        if old.get("base_config_hash") == cfg.hash() and \
+                old.get("plant_config_hash") == (plant.config.hash() if plant else None):
             return old
-    return tune(cfg, law, Path(out), cache=Path(cache) if cache else None, log=lambda s: None)
+    return tune(cfg, law, Path(out), cache=Path(cache) if cache else None, log=lambda s: None, plant=plant)
 
 
 def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=None, force=False,
-                stream=None) -> dict:
-    """Tune, run every combination, write the report; returns the sweep's counts."""
+                stream=None, plant_config: C.Config | None = None) -> dict:
+    """Tune, run every combination, write the report; returns the sweep's counts. `plant_config`: the plant
+    config (--plant); every combination's keys apply to it as to the base."""
     from . import run as R
     stream = stream or sys.stderr
     out = Path(out)
@@ -182,6 +186,7 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
     R.require_dask()
     base_raw = C.to_dict(C.load(base_path, overrides))
     spec = load(spec_path, base_raw)
+    plant_raw = C.to_dict(plant_config) if plant_config is not None else None
     from hemsmc.host.inputs import check_out_dir
     check_out_dir(out)
     client, cluster, dashboard = R._client(scheduler, workers)
@@ -192,7 +197,8 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
             print(f"compare: {len(cells)} tune(s) first (rate x plant x tuned law) -> {out / 'tune'}", file=stream)
             futures = [client.submit(tune_cell, spec.raw_of(base_raw, law, None, rate, plant),
                                      C.from_dict(spec.raw_of(base_raw, law, None, rate, plant)).controller.law,
-                                     str(out / "tune" / slug(f"{rate}-{plant}-{law}")), pure=False)
+                                     str(out / "tune" / slug(f"{rate}-{plant}-{law}")), pure=False,
+                                     plant_raw=spec.raw_of(plant_raw, law, None, rate, plant) if plant_raw else None)
                        for rate, plant, law in cells]
             for (rate, plant, law), fut in zip(cells, futures):
                 rep = fut.result()
@@ -204,7 +210,7 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
                       f"({100 * rep['rms_range_err_settled']:.3f} % rms on the base reference)", file=stream)
         spec = CompareSpec(spec.laws, spec.references, spec.rates, spec.plants, spec.tune, tuned)
         _, spec, done, lay_out = R.prepare(base_path, overrides, spec_path, out, None, force,
-                                           load_spec=lambda path, raw: spec)
+                                           load_spec=lambda path, raw: spec, plant=plant_config)
         # a rerun runs what is missing and what failed (a run the machine's load cut short, say)
         done = {i: r for i, r in done.items() if r["status"] == "ok"}
         pending = [i for i in range(spec.samples) if i not in done]
@@ -213,7 +219,7 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
         counts = dict(ok=len(done), failed=0, ran=0)
         if pending:
             R._distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out,
-                          given=(client, dashboard))
+                          given=(client, dashboard), plant_raw=plant_raw)
         else:
             lay_out()
     finally:

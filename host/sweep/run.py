@@ -37,15 +37,19 @@ class SweepRefused(ConfigError):
     """DIR holds a sweep of another spec or base config."""
 
 
-def prepare(base_path, overrides, spec_path, out: Path, samples: int | None, force: bool, load_spec=None):
+def prepare(base_path, overrides, spec_path, out: Path, samples: int | None, force: bool, load_spec=None,
+            plant: C.Config | None = None):
     """Validate every input against DIR; returns (base_raw, spec, done rows, lay_out). Nothing is
     written here: lay_out() writes sweep.json (and moves or cleans results.csv) once the sweep is
-    about to run. `load_spec(path, base_raw)` reads another kind of spec (hemsmc compare's)."""
+    about to run. `load_spec(path, base_raw)` reads another kind of spec (hemsmc compare's). `plant`:
+    the plant config (--plant), recorded in sweep.json (a DIR of another plant is refused too)."""
     base = C.load(base_path, overrides)
     base_raw = C.to_dict(base)
     spec = (load_spec or S.load)(spec_path, base_raw).with_samples(samples)
     state = dict(spec=spec.to_dict(), spec_fingerprint=spec.fingerprint(), base_config=base_raw,
                  base_config_hash=base.hash(), columns=columns(spec), samples=spec.samples)
+    if plant is not None:
+        state.update(plant_config=C.to_dict(plant), plant_config_hash=plant.hash())
     out = Path(out)
     meta, results = out / "sweep.json", out / "results.csv"
     done, same = {}, True
@@ -55,6 +59,8 @@ def prepare(base_path, overrides, spec_path, out: Path, samples: int | None, for
             same, what = False, f"spec (spec {old.get('spec_fingerprint', '?')[:12]})"
         elif old.get("base_config_hash") != state["base_config_hash"]:
             same, what = False, f"base config (config {old.get('base_config_hash', '?')[:12]})"
+        elif old.get("plant_config_hash") != state.get("plant_config_hash"):
+            same, what = False, f"plant config (--plant: {(old.get('plant_config_hash') or 'none')[:12]})"
         if not same and not force:
             raise SweepRefused(f"--out {out}: holds a sweep of another {what}; use another --out, or --force "
                                f"to start over (results.csv kept as results.previous.csv)")
@@ -157,15 +163,16 @@ def _client(scheduler: str | None, workers: int | None):
 
 
 def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None, workers: int | None = None,
-              samples: int | None = None, force: bool = False, report: bool = True, stream=None) -> dict:
+              samples: int | None = None, force: bool = False, report: bool = True, stream=None,
+              plant: C.Config | None = None) -> dict:
     """Run the missing samples of a sweep into `out`; returns counts. KeyboardInterrupt stops it with
-    every finished row on disk."""
+    every finished row on disk. `plant`: the plant config (--plant); each sample's keys apply to it too."""
     stream = stream or sys.stderr
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers {workers}: must be >= 1")
     require_dask()
     out = Path(out)
-    base_raw, spec, done, lay_out = prepare(base_path, overrides, spec_path, out, samples, force)
+    base_raw, spec, done, lay_out = prepare(base_path, overrides, spec_path, out, samples, force, plant=plant)
     pending = [i for i in range(spec.samples) if i not in done]
     print(f"sweep: {spec.samples} samples ({len(done)} done, {len(pending)} to run), engine {spec.engine}, "
           f"scheme {spec.scheme}, law {spec.law} -> {out / 'results.csv'}", file=stream)
@@ -173,7 +180,8 @@ def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None
                   failed=sum(r["status"] != "ok" for r in done.values()), ran=0)
     if pending:
         try:
-            _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out)
+            _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out,
+                        plant_raw=C.to_dict(plant) if plant is not None else None)
         except (KeyboardInterrupt, Terminated) as exc:
             kept = len(read_results(out / "results.csv")) if (out / "results.csv").exists() else 0
             exc.add_note(f"{kept} of {spec.samples} rows kept in {out / 'results.csv'}; the same command "
@@ -189,8 +197,10 @@ def run_sweep(base_path, overrides, spec_path, out, scheduler: str | None = None
     return counts
 
 
-def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out, given=None) -> None:
-    """The pending samples on the cluster (`given`: a (client, dashboard) already open, kept open)."""
+def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream, lay_out, given=None,
+                plant_raw: dict | None = None) -> None:
+    """The pending samples on the cluster (`given`: a (client, dashboard) already open, kept open;
+    `plant_raw`: the plant config, --plant)."""
     from dask.distributed import as_completed
     from tqdm import tqdm
     client, cluster, writer = None, None, None
@@ -205,7 +215,7 @@ def _distribute(base_raw, spec, pending, out, scheduler, workers, counts, stream
         n_workers = len(mine.scheduler_info()["workers"])
         print(f"sweep: {n_workers} worker(s) at {mine.scheduler.address}; dashboard {dashboard}", file=stream)
         run = uuid.uuid4().hex[:8]
-        futures = {mine.submit(run_sample, base_raw, spec, i, key=f"hemsmc-sample-{i}-{run}",
+        futures = {mine.submit(run_sample, base_raw, spec, i, plant_raw=plant_raw, key=f"hemsmc-sample-{i}-{run}",
                                retries=0): i for i in pending}
         bar = tqdm(total=len(pending), unit="sample", desc="sweep", file=stream, disable=None,
                    dynamic_ncols=True)

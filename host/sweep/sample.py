@@ -29,15 +29,16 @@ def columns(spec: Spec) -> list[str]:
     return ["sample", *spec.keys, *spec.metrics, *COST_COLUMNS, "wall_s", "worker", "status", "error"]
 
 
-def run_sample(base_raw: dict, spec: Spec, index: int, cache: str | None = None) -> dict:
-    """The results row of sample `index` (never raises for a failure of the sample itself)."""
+def run_sample(base_raw: dict, spec: Spec, index: int, cache: str | None = None, plant_raw: dict | None = None) -> dict:
+    """The results row of sample `index` (never raises for a failure of the sample itself). `plant_raw`:
+    the plant config (--plant) as a dict; the sample's keys apply to it as to the base."""
     start = time.perf_counter()
     row = dict.fromkeys(columns(spec), "")
     row.update(sample=index, worker=f"{socket.gethostname()}:{os.getpid()}", status="failed")
     try:
         row.update(spec.values(index))
         _, cfg = spec.config(base_raw, index)
-        metrics, cost = execute(cfg, spec, Path(cache) if cache else None)
+        metrics, cost = execute(cfg, spec, Path(cache) if cache else None, sample_plant(plant_raw, spec, index))
         row.update({m: metrics.get(m, "") for m in spec.metrics}, **cost, status="ok")
     except Exception as exc:            # the sample failed, not the sweep: recorded with its error
         row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
@@ -45,35 +46,45 @@ def run_sample(base_raw: dict, spec: Spec, index: int, cache: str | None = None)
     return row
 
 
-def execute(cfg, spec: Spec, cache: Path | None) -> tuple[dict, dict]:
-    """Metrics (host.log.compute_metrics) and cost in seconds of one run of cfg."""
+def sample_plant(plant_raw: dict | None, spec, index: int):
+    """The PlantSpec (host/engines.py) of sample `index`: the plant config with the sample's keys; None
+    without a plant config."""
+    if plant_raw is None:
+        return None
+    from hemsmc.host.engines import PlantSpec
+    return PlantSpec(spec.config(plant_raw, index)[1], "plant")
+
+
+def execute(cfg, spec: Spec, cache: Path | None, plant=None) -> tuple[dict, dict]:
+    """Metrics (host.log.compute_metrics) and cost in seconds of one run of cfg (against `plant`, a
+    PlantSpec, when given)."""
     from hemsmc.host.log import compute_metrics
     if spec.engine == "numpy":
         from hemsmc.host.engines import ReferenceEngine
         rows = []
         t0 = time.perf_counter()
-        stats = ReferenceEngine().execute(cfg, spec.scheme, rows.append)
+        stats = ReferenceEngine(plant).execute(cfg, spec.scheme, rows.append)
         run_s = time.perf_counter() - t0
         log = {c: np.array([r[c] for r in rows], dtype=float) for c in LOG_COLUMNS}
         return compute_metrics(cfg, log, stats, run_s, "numpy", spec.scheme), dict(tables_s=0.0, build_s=0.0,
                                                                                       run_s=run_s)
-    return native_metrics(cfg, spec.scheme, cache)
+    return native_metrics(cfg, spec.scheme, cache, plant)
 
 
-def native_metrics(cfg, scheme: str, cache: Path | None) -> tuple[dict, dict]:
+def native_metrics(cfg, scheme: str, cache: Path | None, plant=None) -> tuple[dict, dict]:
     """Metrics and cost of one native run of cfg, its build directory removed afterwards (the objects
     stay cached)."""
     from hemsmc.codegen.tables import choose_core_tables
     from hemsmc.host.build import build
-    from hemsmc.host.engines import NativeEngine
+    from hemsmc.host.engines import NativeEngine, plant_of
     from hemsmc.host.log import compute_metrics
     t0 = time.perf_counter()
     tables = choose_core_tables(cfg)
     t1 = time.perf_counter()
-    b = build(cfg, "sim", cache, tables=tables)
+    b = build(cfg, "sim", cache, tables=tables, plant=plant_of(cfg, plant) if plant else None)
     t2 = time.perf_counter()
     try:
-        stats, log = NativeEngine(cache).columns(cfg, scheme)
+        stats, log = NativeEngine(cache, plant).columns(cfg, scheme)
     finally:
         shutil.rmtree(b.directory, ignore_errors=True)
     t3 = time.perf_counter()
