@@ -62,6 +62,7 @@ def batch_dtype(period: int) -> np.dtype:
 
 class ReferenceEngine:
     name = "numpy"
+    plant: PlantSpec | None = None
 
     def __init__(self, plant: PlantSpec | None = None):
         self.plant = plant
@@ -98,6 +99,7 @@ def core_info_of(report: dict) -> dict:
 
 class NativeEngine:
     name = "native"
+    plant: PlantSpec | None = None
 
     def __init__(self, cache: Path | None = None, plant: PlantSpec | None = None):
         self.cache = cache

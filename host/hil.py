@@ -47,6 +47,7 @@ def law_warning(cfg: Config, config_path) -> str | None:
 
 class HilEngine:
     """An engine (host/engines.py) whose controller is firmware on a link."""
+    plant = None
 
     def __init__(self, mode: str, port: str | None = None, cache: Path | None = None,
                  wrap=None, target: str = "mps2-an386", plant=None):
