@@ -50,6 +50,11 @@ class PlantSpec:
                     plant_is_model=plant_of(cfg, self).hash() == cfg.hash())
 
 
+def plant_spec(plant: PlantSpec | Config | None) -> PlantSpec | None:
+    """A plant given as a PlantSpec, or as a bare plant Config (named "plant"), as a PlantSpec."""
+    return PlantSpec(plant, "plant") if isinstance(plant, Config) else plant
+
+
 def plant_of(cfg: Config, plant: PlantSpec | None) -> Config:
     """The config of the plant a run of cfg steps: cfg itself, or cfg with the plant config's sections."""
     return cfg if plant is None else cfg.with_plant(plant.config)

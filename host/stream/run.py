@@ -154,7 +154,7 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
                period_us: int = 0, wrap=None, starve_after: int | None = None, progress: bool = True,
                case: str = "", excitation: tuple[int, list] | None = None, plant=None) -> dict:
     """A real-time run of cfg on the target of `mode` ('port', 'qemu', 'native-pty'); returns the metrics.
-    `plant`: a PlantSpec (host/engines.py) whose config the target's virtual actuator is built from.
+    `plant`: a PlantSpec (host/engines.py), or a plant Config, that the target's virtual actuator is built from.
 
     `periods` (default: the config's run, simulation.steps / control_period), `period_us` (default 0:
     the config's period; shorter ones make overruns), `wrap` (a port wrapper: fault injection) and
@@ -165,7 +165,8 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
     reference = "excite" if excitation is not None else (reference or cfg.realtime.reference)
     if reference not in P.RT_SOURCES:
         raise StreamUsageError(f"--reference {reference}: must be one of {', '.join(P.RT_SOURCES)}")
-    from ..engines import plant_of
+    from ..engines import plant_of, plant_spec
+    plant = plant_spec(plant)
     pcfg = plant_of(cfg, plant)
     if not pcfg.plant.ideal:
         from hemsmc.codegen.config import to_dict
