@@ -12,7 +12,7 @@ from hemsmc.codegen.config import ConfigError, PLANT_SECTIONS, to_dict
 from hemsmc.codegen.science.control import ReferenceController
 from hemsmc.codegen.science.simulate import Plant, run
 from hemsmc.codegen.tables import TableModel, choose_core_tables
-from hemsmc.host.engines import NativeEngine, PlantSpec, ReferenceEngine, plant_of
+from hemsmc.host.engines import NativeEngine, PlantSpec, ReferenceEngine, plant_of, plant_spec
 from hemsmc.host.hil import HilEngine
 from hemsmc.host.log import read_log
 from helpers import ROOT, load
@@ -54,7 +54,8 @@ def test_the_plant_config_takes_the_plant_sections_only():
         assert getattr(p, s) == getattr(load(STACK), s)
     for s in ("controller", "inverse", "firmware", "reference", "simulation", "dac", "link", "realtime", "sensor"):
         assert getattr(p, s) == getattr(cfg, s)
-    assert plant_of(cfg, None) is cfg
+    assert plant_of(cfg, None) is cfg and plant_spec(None) is None
+    assert plant_spec(load(STACK)).config == load(STACK)          # a bare plant Config, as identify passes it
     assert cfg.with_plant(cfg).hash() == cfg.hash()          # a plant config equal to the model: the model
 
 
