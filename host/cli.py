@@ -235,11 +235,12 @@ def cmd_identify(args) -> int:
     from .stream.run import StreamUsageError
     mode = "qemu" if args.qemu else ("native-pty" if args.native_pty else "port")
     cfg = _load(args)
+    plant = _plant(args, cfg)
     excitation = load_excitation(Path(args.excitation) if args.excitation else None)
     with _claim(args, cfg.hash()) as claim:
         try:
             summary = identify(cfg, Path(args.out), mode, args.port, excitation, args.fit, args.verify,
-                               nodes=args.nodes, wrap=_fault_wrapper(args))
+                               plant=plant, nodes=args.nodes, wrap=_fault_wrapper(args))
         except (StreamUsageError, FitInputError) as exc:
             raise UsageError(str(exc)) from None
         print("fitted: " + ", ".join(f"{k} = {v:.6g}" for k, v in summary["fit"]["values"].items())
@@ -480,6 +481,7 @@ def _add_identify_parser(sub) -> None:
     _add_config(p)
     _add_out(p)
     _add_link(p, "build the MCU image (its virtual actuator the plant) and run it on QEMU")
+    _add_plant(p)
     p.add_argument("--excitation", metavar="SPEC.toml", help="[excitation] frequencies, cycles, decay, center, "
                    "amplitude, step (default: 10 and 2 Hz, 3 cycles each, from 95 %% of the DAC's range to 30 %%)")
     p.add_argument("--fit", default=DEFAULT_KEYS, metavar="KEY[,KEY...]", help=f"keys to fit (default {DEFAULT_KEYS})")

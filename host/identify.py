@@ -175,6 +175,8 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     parse_keys(keys, cfg, "plant", {})
     fit_nodes = parse_nodes(nodes, cfg)
     summary = dict(config_hash=cfg.hash(), mode=mode, keys=keys.split(","), excitation=info)
+    if plant is not None:
+        summary.update(plant.metrics(cfg))
     out.mkdir(parents=True, exist_ok=True)
     report(f"identify: excitation of {info['duration_s']:.3g} s ({info['periods']} periods, {info['entries']} table "
            f"entries, {', '.join(f'{f:g}' for f in info['frequencies'])} Hz, {info['cycles']} cycles each, "
@@ -182,7 +184,7 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     T = cfg.simulation.h * cfg.simulation.control_period
     try:
         m = run_stream(cfg, out / "excite", mode, port, excitation=(step, list(fields)), periods=info["periods"],
-                       figures=False, cache=cache, case="excitation", wrap=wrap, **_plant_kw(plant))
+                       figures=False, cache=cache, case="excitation", wrap=wrap, plant=plant)
     except (KeyboardInterrupt, LinkError) as exc:      # what was measured is kept, and named
         if (out / "excite" / "log.csv").exists():
             n = write_loops(out / "excite" / "log.csv", out / "loops.csv", T)
@@ -207,11 +209,14 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
                           poorly_determined=[k["key"] for k in fit["identifiability"]["keys"] if k["poorly_determined"]],
                           residual=fit["residual_final_nodes"], wall_s=fit["wall_s"])
     if verify:
+        # both closed loops on the plant the excitation measured: --plant's, or the start config's own
+        from .engines import PlantSpec
+        target_plant = plant if plant is not None else PlantSpec(cfg, "start")
         summary["verify"] = {}
         for name, c in (("start", cfg), ("fitted", fitted)):
             report(f"identify: closed loop with the {name} config as the controller's model")
             v = run_stream(c, out / f"verify_{name}", mode, port, cache=cache, case=f"verify {name}", wrap=wrap,
-                           **_plant_kw(plant if plant is not None else _plant_of_start(cfg, c)))
+                           figures=False, plant=target_plant)
             summary["verify"][name] = {k: v.get(k) for k in ("rms_range_err_settled", "max_range_err_settled",
                                                             "max_rel_err_settled", "rms_rel_err", "config_hash")}
         s, f = summary["verify"]["start"], summary["verify"]["fitted"]
@@ -226,12 +231,3 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
 
 def _pct(v) -> str:
     return "-" if v is None else f"{100 * v:.3f} %"
-
-
-def _plant_kw(plant) -> dict:
-    return {} if plant is None else dict(plant=plant)
-
-
-def _plant_of_start(start: Config, controller: Config):
-    """Without --plant the target's plant is the starting config's own (for both verification runs)."""
-    return None if controller is start else start
