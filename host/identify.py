@@ -30,7 +30,10 @@ import numpy as np
 from hemsmc.codegen import config as C
 from hemsmc.codegen.config import Config, ConfigError, dac_field
 
-DEFAULT_KEYS = "densities.Fc_median,densities.sigma_c,densities.sigma_I,material.eps_R"
+# the densities, the remanent strain and the piezoelectric coefficient (a common factor on each list):
+# measured through the actuator's static gain, d also takes a stiffness that differs from the
+# config's (which enters nothing else the loops show)
+DEFAULT_KEYS = "densities.Fc_median,densities.sigma_c,densities.sigma_I,material.eps_R,material.d"
 ENTRIES_PER_CYCLE_MIN = 40          # table entries per cycle of the fastest sine at least (linear between)
 
 
