@@ -260,7 +260,10 @@ class Plant:
     and through a first-order lag of `amplifier_bandwidth` Hz; a mechanical resonance of
     `resonance_frequency` Hz, damping `resonance_damping`, between the stack's strain and the stage;
     the sensor sees the stage through a first-order lag of `sensor_bandwidth` Hz, plus white noise of
-    `noise_sigma` (strain) from a generator seeded by `noise_seed`. 0 turns an option off."""
+    `noise_sigma` (strain) from a generator seeded by `noise_seed`. 0 turns an option off.
+    `switching`: the plant's switching mechanism, "90" (the model the controller knows), "180" or
+    "180_norelax" (180-degree switching with or without relaxation, codegen/science/hem180.py)."""
+    switching: str = _choice("90", "180", "180_norelax", default="90")
     gain: float = _num(0.1, 10.0, default=1.0)
     slew_rate: float = _num(0.0, 1e15, unit="V/m/s", default=0.0)
     amplifier_bandwidth: float = _num(0.0, 1e9, unit="Hz", default=0.0)
@@ -359,6 +362,8 @@ _SECTION_TYPES = {
 def _check_value(key: str, value: Any, m: dict) -> Any:
     kind = m["kind"]
     if kind == "choice":
+        if isinstance(value, int) and not isinstance(value, bool) and str(value) in m["choices"]:
+            value = str(value)      # switching = 180 (TOML's integer, --set's bare word) is the choice "180"
         if not isinstance(value, str) or value not in m["choices"]:
             raise ConfigError(f"{key} = {value!r}: must be one of {', '.join(map(repr, m['choices']))}")
         return value

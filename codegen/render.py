@@ -16,7 +16,7 @@ import jinja2
 import numpy as np
 
 from .config import Config, dac_field, real_size, to_dict
-from .science.model import plant_model, prepared_state, strain_coefficients, switching_force_coefficients
+from .science.model import prepared_state, strain_coefficients, switching_force_coefficients
 from .tables import CoreTables, choose_core_tables
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
@@ -107,7 +107,8 @@ def plant_context(cfg: Config) -> dict:
 
 
 def _plant_context(cfg: Config) -> dict:
-    model = plant_model(cfg)
+    from .science.hem180 import simulated_plant_model, template_values
+    model = simulated_plant_model(cfg)
     init = prepared_state(model, cfg)
     slope, offset = switching_force_coefficients(cfg.material)
     n = model.nodes
@@ -115,7 +116,7 @@ def _plant_context(cfg: Config) -> dict:
     x = PlantConstants.of(cfg)
     extra = dict(x.__dict__, dynamic=int(x.dynamic), two_pi=TWO_PI,
                  slew_step=x.slew_step if x.slew_step != float("inf") else 1e300)
-    return dict(x=extra,n=n.count, n_Fc=n.Fc_axis.size, n_EI=n.EI_axis.size, Fc=n.Fc, EI=n.E_I, weight=n.weight,
+    return dict(x=extra, kernel=template_values(cfg, model), n=n.count, n_Fc=n.Fc_axis.size, n_EI=n.EI_axis.size, Fc=n.Fc, EI=n.E_I, weight=n.weight,
                 init_plus=init.x_plus, init_minus=init.x_minus,
                 dac_field=dac_field(cfg, np.arange(cfg.dac_codes)),
                 slope=slope, offset=offset, gamma=cfg.material.gamma, tau=cfg.material.tau,

@@ -21,7 +21,8 @@ from typing import Callable, Protocol
 from . import reference
 from ..config import Config, ConfigError, dac_field, to_dict
 from .control import Measurement, Response
-from .model import Actuator, HemModel, plant_model, prepared_state
+from .hem180 import simulated_plant_model
+from .model import Actuator, HemModel, prepared_state
 from .plant import Noise, PlantConstants, amplifier_step, gained, resonance_step, sensor_step
 
 LOG_COLUMNS = ("t", "eps_ref", "eps", "E", "dac_code", "u", "inv_err", "s")
@@ -48,7 +49,7 @@ class Plant:
     options (codegen/science/plant.py) an amplifier before it, a resonance and a sensor after it."""
 
     def __init__(self, cfg: Config, model: HemModel | None = None):
-        self.model = model if model is not None else plant_model(cfg)
+        self.model = model if model is not None else simulated_plant_model(cfg)
         self.extra = PlantConstants.of(cfg)
         self.actuator = Actuator(cfg.a, cfg.b)
         self.h = cfg.simulation.h
@@ -131,7 +132,7 @@ def run(cfg: Config, controller: Controller, on_row: Callable[[dict], None],
 
 
 def paper_refused(cfg: Config) -> str:
-    keys = [k for k, v in to_dict(cfg).get("plant", {}).items() if k != "gain"]
+    keys = [k for k, v in to_dict(cfg).get("plant", {}).items() if k not in ("gain", "switching")]
     return (f"plant.{keys[0] if keys else 'noise_sigma'}: the paper scheme iterates on an ideal plant; "
             f"a plant with an amplifier, resonance, sensor lag or noise runs the sampled scheme only "
             f"(--scheme sampled)")
