@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config, dac_field
+from .config import Config, ConfigError, dac_field
 from .science.model import (Actuator, PhaseFractions, implicit_euler_map, plant_model, prepared_state,
                     strain_from_fractions, transition_rates)
 from .science.simulate import reference_strain
@@ -91,6 +91,10 @@ def _fc_axis(cfg: Config, t: CoreTables) -> np.ndarray:
 
 
 def build_vplant_tables(cfg: Config) -> VPlantTables:
+    if cfg.plant.switching != "90":
+        raise ConfigError(f"plant.switching = {cfg.plant.switching!r}: the virtual actuator of an MCU image "
+                          f"(QEMU) has 90-degree switching only; allowed: simulate, run, hil (the numpy and "
+                          f"native plants)")
     pcfg = _plant_cfg(cfg)
     core = choose_core_tables(pcfg) if not cfg.firmware.n_Fc else build_core_tables(pcfg, cfg.firmware.n_Fc)
     h, N = cfg.simulation.h, cfg.simulation.control_period
