@@ -77,6 +77,8 @@ def test_the_paper_scheme_refuses_a_dynamic_plant():
     ("plant.noise_sigma=2e-8", "plant.noise_seed=5"),
     ("plant.resonance_frequency=2000", "plant.resonance_damping=0.05", "plant.sensor_bandwidth=3000"),
     ("plant.slew_rate=2e9", "plant.amplifier_bandwidth=5000", "plant.noise_sigma=1e-8"),
+    ("plant.switching=180",),
+    ("plant.switching=180_norelax", "plant.noise_sigma=1e-8"),
 ])
 def test_native_plant_matches_numpy_plant(tmp_path, options):
     require_tool("cc")
