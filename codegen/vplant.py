@@ -90,11 +90,17 @@ def _fc_axis(cfg: Config, t: CoreTables) -> np.ndarray:
     return nodes.Fc_axis
 
 
-def build_vplant_tables(cfg: Config) -> VPlantTables:
+def require_90(cfg: Config) -> None:
+    """Refuse to serve as a plant of another switching mechanism: the virtual actuator is the 90-degree
+    HEM (an image built for a config with [plant] switching carries that one; a lockstep session, whose
+    plant is the host's, never uses it; a real-time run, whose plant it is, calls this)."""
     if cfg.plant.switching != "90":
         raise ConfigError(f"plant.switching = {cfg.plant.switching!r}: the virtual actuator of an MCU image "
                           f"(QEMU) has 90-degree switching only; allowed: simulate, run, hil (the numpy and "
                           f"native plants)")
+
+
+def build_vplant_tables(cfg: Config) -> VPlantTables:
     pcfg = _plant_cfg(cfg)
     core = choose_core_tables(pcfg) if not cfg.firmware.n_Fc else build_core_tables(pcfg, cfg.firmware.n_Fc)
     h, N = cfg.simulation.h, cfg.simulation.control_period

@@ -39,13 +39,15 @@ def test_a_bad_switching_is_one_line(value):
         load(CASE1, f"plant.switching={value}")
 
 
-def test_the_virtual_actuator_refuses_180():
-    from hemsmc.codegen.vplant import build_vplant_tables
+def test_a_real_time_run_refuses_180_in_one_line(tmp_path):
+    """The QEMU virtual actuator is the 90-degree HEM: a real-time run, whose plant it is, refuses."""
+    from hemsmc.host.stream.run import run_stream
     with pytest.raises(ConfigError) as err:
-        build_vplant_tables(load(CASE1, "plant.switching=180_norelax"))
+        run_stream(load(CASE1, "plant.switching=180_norelax"), tmp_path / "out", "qemu")
     assert "\n" not in str(err.value)
     assert str(err.value).startswith("plant.switching = '180_norelax': the virtual actuator")
-    assert "allowed: simulate, run, hil" in str(err.value)
+    assert str(err.value).endswith("allowed: simulate, run, hil (the numpy and native plants)")
+    assert not (tmp_path / "out").exists()
 
 
 def test_rates_and_step_against_an_independent_restatement():
