@@ -50,6 +50,13 @@ def test_a_real_time_run_refuses_180_in_one_line(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_erfcx_is_scipys_on_both_branches():
+    from hemsmc.codegen.science.hem180 import X_ASYMPTOTIC, erfcx as ours
+    x = np.concatenate([np.linspace(-25.9, 60.0, 20001), [X_ASYMPTOTIC - 1e-9, X_ASYMPTOTIC]])
+    np.testing.assert_allclose(ours(x), erfcx(x), rtol=2e-12)
+    assert ours(np.array([-X_ASYMPTOTIC, -40.0])).tolist() == [math.inf, math.inf]
+
+
 def test_rates_and_step_against_an_independent_restatement():
     cfg = load(CASE1, "plant.switching=180", *COARSE)
     mat, Fcm = cfg.material, cfg.densities.Fc_median

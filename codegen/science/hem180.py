@@ -32,7 +32,7 @@ Mapping of the package's parameters onto ours (the config's [material] and [dens
 * g1 = sqrt(2/pi) / (beta tau_pkg) = 2 / tau: with it that asymptote carries eq. (2)'s prefactor 1/tau.
 * eta = 1 / chi_sigma (the package's P = E/eta - P_r + 2 P_r <x+>: the reversible part as ours),
   P_r = S / 2; then beta = 1 / (sqrt(2) g2 eta), tau_pkg = sqrt(2/pi) / (beta g1). For case 1:
-  S = 0.3467 C/m^2, E_c median 3.461e5 V/m, g2 = 1.2255e-5 m/V, g1 = 28.57 1/s, eta = 2e7,
+  S = 0.3467 C/m^2, E_c median 3.461e5 V/m, g2 = 1.2257e-5 m/V, g1 = 28.57 1/s, eta = 2e7,
   beta = 2.885e-3 C/m^2, tau_pkg = 9.68 (the package's units) (:func:`package_parameters`).
 
 Outputs: the 90-degree model's expressions with x90 = 0 (strain_coefficients and
