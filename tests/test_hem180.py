@@ -142,3 +142,30 @@ def test_native_plant_matches_numpy_plant_in_the_paper_scheme(tmp_path, switchin
     run(cfg, ReferenceController(cfg, TableModel(choose_core_tables(cfg))), twin.append, scheme="paper")
     np.testing.assert_array_equal([r["dac_code"] for r in native], [r["dac_code"] for r in twin])
     assert max(abs(a["eps"] - b["eps"]) for a, b in zip(native, twin)) <= 1e-12
+
+
+def test_a_plant_config_of_180_degree_switching(build_cache, tmp_path):
+    """--plant with `switching` in its [plant]: numpy and native step the 180-degree plant code for code
+    against the 90-degree controller; a real-time run (the virtual actuator its plant) refuses it."""
+    from hemsmc.codegen.science.control import ReferenceController
+    from hemsmc.codegen.science.simulate import Plant, run
+    from hemsmc.codegen.tables import TableModel, choose_core_tables
+    from hemsmc.host.engines import NativeEngine, PlantSpec, plant_of
+    from hemsmc.host.stream.run import run_stream
+    from helpers import ROOT
+    from tools import require_tool
+    require_tool("cc")
+    short = ("simulation.steps=400",)
+    cfg = load(ROOT / "configs" / "sampled12_case1.toml", *short, "firmware.real=double")
+    spec = PlantSpec(load(ROOT / "configs" / "plant_case1_stack.toml", *short, "plant.switching=180"), "stack180")
+    assert isinstance(Plant(plant_of(cfg, spec)).model, Hem180Model)
+    native = []
+    NativeEngine(build_cache, plant=spec).execute(cfg, "sampled", native.append)
+    twin = []
+    run(cfg, ReferenceController(cfg, TableModel(choose_core_tables(cfg))), twin.append, scheme="sampled",
+        plant=Plant(plant_of(cfg, spec)))
+    np.testing.assert_array_equal([r["dac_code"] for r in native], [r["dac_code"] for r in twin])
+    assert max(abs(a["eps"] - b["eps"]) for a, b in zip(native, twin)) <= 1e-12
+    with pytest.raises(ConfigError, match=r"^plant\.switching = '180': the virtual actuator"):
+        run_stream(cfg, tmp_path / "out", "qemu", plant=spec)
+    assert not (tmp_path / "out").exists()
