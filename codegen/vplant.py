@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import Config, dac_field
+from .config import Config, ConfigError, dac_field
 from .science.model import (Actuator, PhaseFractions, implicit_euler_map, plant_model, prepared_state,
                     strain_from_fractions, transition_rates)
 from .science.simulate import reference_strain
@@ -88,6 +88,16 @@ def _fc_axis(cfg: Config, t: CoreTables) -> np.ndarray:
     from .tables import core_nodes
     nodes, _ = core_nodes(_plant_cfg(cfg), t.n_Fc)
     return nodes.Fc_axis
+
+
+def require_90(cfg: Config) -> None:
+    """Refuse to serve as a plant of another switching mechanism: the virtual actuator is the 90-degree
+    HEM (an image built for a config with [plant] switching carries that one; a lockstep session, whose
+    plant is the host's, never uses it; a real-time run, whose plant it is, calls this)."""
+    if cfg.plant.switching != "90":
+        raise ConfigError(f"plant.switching = {cfg.plant.switching!r}: the virtual actuator of an MCU image "
+                          f"(QEMU) has 90-degree switching only; allowed: simulate, run, hil (the numpy and "
+                          f"native plants)")
 
 
 def build_vplant_tables(cfg: Config) -> VPlantTables:
