@@ -1,11 +1,16 @@
 """Native C against the numpy reference, in one run.
 
-    python3 bench/bench_native.py [--config configs/paper_case1.toml]
+    python3 bench/bench_native.py [--config configs/paper_case1.toml] [--repeat 5]
 
+0. The commands: `hemsmc simulate` and `hemsmc run` on the config (each its own process, log.csv and
+   metrics.json into a temporary directory, no figures), their own `wall_s` (metrics.json: the closed
+   loop and its log, build excluded) and the ratio. `run` is run --repeat times (its build cached
+   after the first): its best and median wall_s, each against the one `simulate`.
 1. The paper's run (5000 steps), both schemes, side by side: the numpy reference engine (rows
    discarded) vs the native engine (generated C, double and float, own plant and core in one batch
    process; build time excluded) returning every row as columns (NativeEngine.columns), and the
-   same with a Python dict per row (NativeEngine.execute, what log.csv is written from). The native
+   same with a Python dict per row (NativeEngine.execute: the engine interface of a row at a time;
+   log.csv is written from NativeEngine.execute_blocks, blocks of columns as they arrive). The native
    wall time includes the process start and the Python side; the C side is the sum of the
    microseconds the process reports per period. Each native time is the best of --repeat runs.
    CPU time (user + system, this process and its children) is printed beside: on a loaded machine
@@ -16,8 +21,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -61,6 +69,26 @@ def timed_columns(engine, cfg, scheme, repeat):
     return best
 
 
+def command_wall(command: str, config: str, out: Path) -> float:
+    """`hemsmc COMMAND --config CONFIG` in its own process; its metrics.json wall_s."""
+    shutil.rmtree(out, ignore_errors=True)
+    subprocess.run([sys.executable, "-m", "hemsmc", command, "--config", config, "--out", str(out), "--no-figures"],
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return json.loads((out / "metrics.json").read_text())["wall_s"]
+
+
+def commands(config: str, repeat: int) -> None:
+    name = Path(config).stem
+    print(f"the commands on {name} (each its own wall_s from metrics.json; build excluded)")
+    with tempfile.TemporaryDirectory() as tmp:
+        sim = command_wall("simulate", config, Path(tmp) / "simulate")
+        runs = sorted(command_wall("run", config, Path(tmp) / "run") for _ in range(repeat))
+    best, median = runs[0], statistics.median(runs)
+    print(f"  hemsmc simulate --config {name}: wall_s {sim:7.4f} s")
+    print(f"  hemsmc run --config {name}:      wall_s {best:7.4f} s best, {median:7.4f} s median of {repeat}")
+    print(f"  ratio simulate / run: {sim / best:6.1f}x (best), {sim / median:6.1f}x (median)")
+
+
 def per_update_numpy(controller, cfg, n=300):
     T = cfg.simulation.h * cfg.simulation.control_period
     start = time.perf_counter()
@@ -86,6 +114,7 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper_case1.toml"))
     ap.add_argument("--repeat", type=int, default=5, help="native runs per case, the best is kept")
     args = ap.parse_args()
+    commands(args.config, args.repeat)
     print("paper's run, 5000 steps (build excluded)")
     for scheme, law in (("paper", "paper"), ("sampled", "discrete")):
         cfg = config.load(args.config, [f"controller.law={law}"])

@@ -6,8 +6,11 @@
   record per control period, read in bulk (no framing, no lockstep).
 * a controller on a link (HIL, host/hil.py) — the firmware's core; the plant is the numpy reference.
 
-Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats``, and ``plant``: a
-:class:`PlantSpec` (--plant: the plant is not the controller's model) or None (the plant is cfg's).
+Each has ``name`` and ``execute(cfg, scheme, on_row, progress) -> RunStats`` (a dict per row), and
+``plant``: a :class:`PlantSpec` (--plant: the plant is not the controller's model) or None (the plant
+is cfg's). The native engine also has ``execute_blocks(cfg, scheme, on_block, progress)``: the same
+rows as blocks of numpy columns, as its records arrive (host/log.py ``LogWriter.write_block``), no
+Python object per row.
 """
 from __future__ import annotations
 
@@ -28,6 +31,8 @@ from hemsmc.codegen.science.simulate import (LOG_COLUMNS, Plant, RunStats, paper
                                      reference_strains, run)
 
 from .link import protocol as P
+from .log import Held
+from .logfmt import formatter
 from .build import build
 from .progress import phase
 from .link.session import LinkError, TargetLost, explain_failure
@@ -113,8 +118,10 @@ class NativeEngine:
 
     def prepare(self, cfg: Config) -> Path:
         """Generate and compile (cached by hash): not part of the timed run. The last build is kept,
-        so the run itself does not even check the build cache again."""
+        so the run itself does not even check the build cache again; the log's C formatter
+        (host/logfmt.py) is loaded too."""
         self._built = built(cfg, "sim", self.cache, self.name, self._built, self.plant)
+        formatter()
         return self._built[1].binary
 
     def core_info(self, cfg: Config) -> dict:
@@ -186,22 +193,37 @@ class NativeEngine:
                 progress(k, cfg.simulation.steps)
         return stats
 
-    def columns(self, cfg: Config, scheme: str) -> tuple[RunStats, dict]:
-        """The whole run as log columns (LOG_COLUMNS, numpy arrays): the same numbers as execute's
-        rows, without a Python object per row."""
-        stats = RunStats()
-        recs = []
+    def blocks(self, cfg: Config, scheme: str, stats: RunStats):
+        """The run's log rows as they arrive, in blocks: dicts of LOG_COLUMNS, numpy arrays (the
+        control columns E, dac_code, u, s Held once per period); `stats` counts the periods."""
+        h, n = cfg.simulation.h, cfg.simulation.control_period
+        k = 0
         for rec in self.periods(cfg, scheme):
             _account(stats, rec, cfg)
-            recs.append(rec)
-        rec = np.concatenate(recs)
-        n = cfg.simulation.control_period
-        t = np.arange(1, rec.size * n + 1) * cfg.simulation.h
-        per_step = {k: np.repeat(rec[k].astype(float), n) for k in ("field", "code", "u", "s")}
-        cols = dict(t=t, eps_ref=reference_strains(cfg, t), eps=rec["eps"].ravel(), E=per_step["field"],
-                    dac_code=per_step["code"], u=per_step["u"], inv_err=rec["eps_mat"].ravel() - per_step["u"],
-                    s=per_step["s"])
-        return stats, {c: cols[c] for c in LOG_COLUMNS}
+            t = np.arange(k + 1, k + rec.size * n + 1) * h
+            k += rec.size * n
+            yield dict(t=t, eps_ref=reference_strains(cfg, t), eps=rec["eps"].ravel(), E=Held(rec["field"], n),
+                       dac_code=Held(rec["code"], n), u=Held(rec["u"], n),
+                       inv_err=(rec["eps_mat"] - rec["u"][:, None]).ravel(), s=Held(rec["s"], n))
+
+    def execute_blocks(self, cfg: Config, scheme: str, on_block, progress=None) -> RunStats:
+        """execute's rows, a block at a time (on_block(dict of columns)): what log.csv is written from."""
+        stats, done = RunStats(), 0
+        for block in self.blocks(cfg, scheme, stats):
+            on_block(block)
+            done += block["t"].size
+            if progress:
+                progress(done, cfg.simulation.steps)
+        return stats
+
+    def columns(self, cfg: Config, scheme: str) -> tuple[RunStats, dict]:
+        """The whole run as log columns (LOG_COLUMNS, float arrays): the same numbers as execute's
+        rows, without a Python object per row."""
+        stats = RunStats()
+        blocks = list(self.blocks(cfg, scheme, stats))
+        cols = {c: np.concatenate([b[c].expand() if isinstance(b[c], Held) else b[c] for b in blocks])
+                for c in LOG_COLUMNS}
+        return stats, {c: v.astype(float) for c, v in cols.items()}
 
 
 def _feed(pipe, data: bytes) -> None:

@@ -2,8 +2,10 @@
 
 log.csv has one row per plant step, columns ``t,eps_ref,eps,E,dac_code,u,inv_err,s``
 (the control columns E, dac_code, u, s hold their last value between updates;
-inv_err = eps_mat of the plant at that step minus u). Each row is flushed as it
-is written, so a crash leaves every step so far on disk.
+inv_err = eps_mat of the plant at that step minus u). Rows are flushed as they are
+written, so a crash leaves every step so far on disk: one at a time (``write``, an
+engine that computes a row at a time) or a block of them at once (``write_block``,
+an engine whose rows arrive in bulk: numpy columns formatted together, the same text).
 """
 from __future__ import annotations
 
@@ -27,13 +29,22 @@ class LogWriter:
         self.rows = 0
 
     def write(self, row: dict) -> None:
-        line = ",".join(_fmt(row[c]) for c in LOG_COLUMNS) + "\n"
+        self._put(",".join(_fmt(row[c]) for c in LOG_COLUMNS) + "\n", 1)
+
+    def write_block(self, block: dict) -> None:
+        """Many rows at once: LOG_COLUMNS as numpy arrays (or Held), formatted as `write` formats
+        them (integers as integers, floats by repr) and flushed together."""
+        text, rows = format_block(block)
+        if rows:
+            self._put(text, rows)
+
+    def _put(self, text: str, rows: int) -> None:
         if self._file is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "w", newline="", buffering=1)  # line-buffered: flushed per row
+            self._file = open(self.path, "w", newline="", buffering=1)  # line-buffered: flushed per write
             self._file.write(",".join(LOG_COLUMNS) + "\n")
-        self._file.write(line)
-        self.rows += 1
+        self._file.write(text)
+        self.rows += rows
 
     def rows_on_disk(self) -> int:
         """The rows the file holds (an interrupt may come between a row's write and its count)."""
@@ -58,6 +69,53 @@ def _fmt(v) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return repr(float(v))
+
+
+class Held:
+    """A log column that holds each of `values` for `n` rows (a control column between updates):
+    formatted once per value, not once per row."""
+
+    def __init__(self, values: np.ndarray, n: int):
+        self.values, self.n = np.asarray(values), int(n)
+
+    def expand(self) -> np.ndarray:
+        return np.repeat(self.values, self.n)
+
+    def __len__(self) -> int:
+        return self.values.size * self.n
+
+
+def _strings(col) -> list[str]:
+    """The cells of a column, as _fmt writes them."""
+    if isinstance(col, Held):
+        cells = _strings(col.values)
+        return [c for c in cells for _ in range(col.n)]
+    a = np.asarray(col).ravel()
+    if a.dtype.kind in "iu":
+        return list(map(str, a.tolist()))
+    return list(map(float.__repr__, a.astype(float).tolist()))
+
+
+def _is_int(col) -> bool:
+    return np.asarray(col.values if isinstance(col, Held) else col).dtype.kind in "iu"
+
+
+def format_block(block: dict) -> tuple[str, int]:
+    """(the log.csv lines of a block of rows, their count): LOG_COLUMNS of `block`, equal lengths;
+    the text `write` gives row by row (in C, host/logfmt.py, where a compiler is at hand)."""
+    from .logfmt import formatter
+    rows = {len(block[c]) for c in LOG_COLUMNS}
+    if len(rows) != 1:
+        raise ValueError(f"log block: columns of unequal length {[len(block[c]) for c in LOG_COLUMNS]}")
+    rows = rows.pop()
+    if not rows:
+        return "", 0
+    fast = formatter()
+    if fast is not None:
+        cols = [block[c].expand() if isinstance(block[c], Held) else block[c] for c in LOG_COLUMNS]
+        return fast.lines(cols, [_is_int(block[c]) for c in LOG_COLUMNS]), rows
+    cols = [_strings(block[c]) for c in LOG_COLUMNS]
+    return "\n".join(map(",".join, zip(*cols))) + "\n", rows
 
 
 def read_log(path: Path) -> dict[str, np.ndarray]:

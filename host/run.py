@@ -30,7 +30,10 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
     with output_dir(out_dir) as wrote, LogWriter(out_dir / "log.csv") as log:
         start = time.perf_counter()
         try:
-            stats = engine.execute(cfg, scheme, log.write, progress)
+            if hasattr(engine, "execute_blocks"):       # rows in bulk (the native engine)
+                stats = engine.execute_blocks(cfg, scheme, log.write_block, progress)
+            else:
+                stats = engine.execute(cfg, scheme, log.write, progress)
         except BaseException as exc:
             if log.rows:
                 wrote()
