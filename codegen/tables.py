@@ -310,21 +310,33 @@ class TableModel:
 
 
 def core_forward_error(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray,
-                       plant_state: PhaseFractions | None = None) -> float:
+                       plant_state: PhaseFractions | None = None, plant_eps: np.ndarray | None = None) -> float:
     """max |eps_mat(core) - eps_mat(plant)| / max |eps_mat(plant)| over a code sequence, one period per code,
     both from their prepared states. The plant here has the inverse model's densities, so this is
-    quadrature error only."""
+    quadrature error only. `plant_eps`: the plant's side (plant_strains of the same codes), when the
+    caller keeps it for several tables."""
+    codes = np.clip(codes, tables.code_lo, tables.code_hi)
+    if plant_eps is None:
+        plant_eps = plant_strains(cfg, tables, plant, codes, plant_state)
     core = TableModel(tables)
-    ref = HemPeriod(plant, cfg)
-    s_core, s_ref = core.initial_state(), plant_state if plant_state is not None else ref.initial_state()
+    s_core = core.initial_state()
     err, scale = 0.0, 0.0
-    for code in np.clip(codes, tables.code_lo, tables.code_hi):
-        E = float(tables.field_of(code))
+    for code, b in zip(codes.tolist(), plant_eps.tolist()):
         s_core, a = core.advance_eps(s_core, int(code))
-        s_ref = ref.advance(s_ref, int(code))
-        b = ref.strain(s_ref, E)
         err, scale = max(err, abs(a - b)), max(scale, abs(b))
     return err / scale
+
+
+def plant_strains(cfg: Config, tables: CoreTables, plant: HemModel, codes: np.ndarray,
+                  plant_state: PhaseFractions | None = None) -> np.ndarray:
+    """eps_mat of the plant after each period of a code sequence (clipped to the tables' search range),
+    from its prepared state: HemPeriod's numbers, the periods' maps computed together."""
+    codes = np.clip(codes, tables.code_lo, tables.code_hi)
+    state = plant_state if plant_state is not None else prepared_state(plant, cfg)
+    sim = cfg.simulation
+    fields = np.array([float(dac_field(cfg, int(c))) for c in codes.tolist()])
+    return np.array([plant.strain(s, float(tables.field_of(c)))
+                     for s, c in zip(plant.trajectory(fields, sim.h, state, sim.control_period), codes.tolist())])
 
 
 def study_codes(cfg: Config, cycles: int = 2) -> np.ndarray:
@@ -369,11 +381,14 @@ def _choose_core_tables(cfg: Config) -> CoreTables:
     plant_state = prepared_state(plant, ref_cfg)
     codes = study_codes(cfg)
     candidates = core_candidates(cfg)
-    built = {}
+    built, plant_eps = {}, {}
 
     def error_of(pair):
-        built[pair] = build_core_tables(cfg, *pair)
-        return core_forward_error(cfg, built[pair], plant, codes, plant_state)
+        t = built[pair] = build_core_tables(cfg, *pair)
+        key = (t.code_lo, t.code_hi)            # the plant's side is the same for every pair of one range
+        if key not in plant_eps:
+            plant_eps[key] = plant_strains(cfg, t, plant, codes, plant_state)
+        return core_forward_error(cfg, t, plant, codes, plant_eps=plant_eps[key])
 
     # an explicit firmware.n_Fc is taken whatever its error (reported)
     pair, study = first_meeting(candidates, error_of, math.inf if cfg.firmware.n_Fc else cfg.firmware.accuracy)

@@ -158,6 +158,34 @@ class HemModel:
         xp = np.where(E_I > 0, 1.0, np.where(E_I < 0, 0.0, 0.5))
         return PhaseFractions(xp, 1.0 - xp)
 
+    def trajectory(self, fields, h: float, state: PhaseFractions, substeps: int = 1, cells: int = 1 << 15):
+        """The states after each value of a field sequence, `substeps` implicit Euler steps of size h
+        per value (yields PhaseFractions): the same numbers as `step` value by value (the same
+        operations per node), with the rates and maps of a block of values computed in one array
+        operation (about `cells` node-values a block: the block's arrays stay in cache)."""
+        fields = np.asarray(fields, dtype=float)
+        E_I, Fc, n = self.nodes.E_I, self.nodes.Fc, self.nodes.E_I.size
+        block = max(1, cells // max(n, 1))
+        xp, xm = state.x_plus, state.x_minus
+        for start in range(0, fields.size, block):
+            E = fields[start:start + block]
+            rates = transition_rates(self.material, (E[:, None] + E_I[None, :]).ravel(),
+                                     np.tile(Fc, E.size), self.force)
+            (m11, m12, m21, m22), (c1, c2) = (tuple(a.reshape(E.size, n) for a in part)
+                                              for part in implicit_euler_map(rates, h))
+            for k in range(E.size):
+                a11, a12, a21, a22, b1, b2 = m11[k], m12[k], m21[k], m22[k], c1[k], c2[k]
+                for _ in range(substeps):
+                    xp, xm = a11 * xp + a12 * xm + b1, a21 * xp + a22 * xm + b2
+                yield PhaseFractions(xp, xm)
+
+    def final_state(self, fields, h: float, state: PhaseFractions) -> PhaseFractions:
+        """The state after a field sequence, one implicit Euler step per value (forward's state,
+        without its outputs)."""
+        for state in self.trajectory(fields, h, state):
+            pass
+        return state
+
     def forward(self, fields, h: float, state: PhaseFractions) -> tuple[np.ndarray, PhaseFractions]:
         """eps_mat after each step of a field sequence (one implicit Euler step per value)."""
         out, state = self.forward_outputs(fields, h, state, ("eps_mat",))
@@ -232,5 +260,4 @@ def poling_field(poling: Poling, h: float) -> np.ndarray:
 def prepared_state(model: HemModel, cfg: Config) -> PhaseFractions:
     """The configured initial state, preconditioned by the poling run when enabled."""
     state = model.initial_state(cfg.initial.state)
-    _, state = model.forward(poling_field(cfg.poling, cfg.simulation.h), cfg.simulation.h, state)
-    return state
+    return model.final_state(poling_field(cfg.poling, cfg.simulation.h), cfg.simulation.h, state)
