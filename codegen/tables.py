@@ -18,17 +18,19 @@ generated C is checked against it, and it is checked against the HEM reference.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step, real_size, digest
+from .config import Config, ConfigError, dac_code_of, dac_code_range, dac_field, dac_step, real_size, to_dict
 from .science.control import LawParams
 from .science.convergence import first_meeting, test_excitation
-from .science.inverse import HemPeriod, InverseResult
+from .science.inverse import InverseResult
 from .science.model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
-                    plant_model, prepared_state, strain_coefficients, strain_from_fractions,
+                    plant_model, prepared_state, prepared_states, strain_coefficients, strain_from_fractions,
                     transition_rates)
 from .science.quadrature import EI_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
 
@@ -148,7 +150,9 @@ def safe_code(cfg: Config) -> int:
     return dac_code_of(cfg, cfg.link.safe_field)
 
 
-def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1) -> CoreTables:
+def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1, init: PhaseFractions | None = None) -> CoreTables:
+    """The core's tables at (n_Fc, ei_factor); `init`: the prepared state of its nodes, when the caller
+    has it (prepared_states)."""
     nodes, offsets = core_nodes(cfg, n_Fc, ei_factor)
     code_lo, code_hi = dac_code_range(cfg)
     pitch = map_pitch(cfg, int(offsets[1] - offsets[0]))
@@ -163,7 +167,8 @@ def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1) -> CoreTables:
     for i, Fc in enumerate(nodes.Fc_axis):
         M, c = map_power(*implicit_euler_map(transition_rates(cfg.material, E_eff, np.full(g.size, Fc)), h), n)
         maps[i] = np.stack([*M, *c], axis=1)
-    init = prepared_state(HemModel(cfg.material, nodes), cfg)
+    if init is None:
+        init = prepared_state(HemModel(cfg.material, nodes), cfg)
     t = CoreTables(n_Fc=n_Fc, n_EI=offsets.size, stride=stride, pitch=pitch, grid_min=int(grid_min), maps=maps,
                    ei_offsets=offsets.astype(int), weight=nodes.weight, init_plus=init.x_plus,
                    init_minus=init.x_minus, field_min=cfg.dac.field_min, step=dac_step(cfg),
@@ -360,8 +365,9 @@ def choose_core_tables(cfg: Config) -> CoreTables:
     """The core's tables at firmware.n_Fc, or the fewest nodes meeting firmware.accuracy; checked
     against the flash and RAM budgets. The same config gives the same tables (kept per process); the
     controller's keys change only the law's constants, so configs that differ in [controller] alone
-    (a gain search) share the study."""
-    key = digest(cfg, without=("controller",))
+    (a gain search) share the study, and so do configs that differ only in what the tables do not read
+    (tables_key: the plant, the actuator's a and b, the run's length, the reference past eps_d(0), ...)."""
+    key = tables_key(cfg)
     if key not in _TABLES:
         if len(_TABLES) >= 16:
             _TABLES.pop(next(iter(_TABLES)))
@@ -370,7 +376,20 @@ def choose_core_tables(cfg: Config) -> CoreTables:
     return t if t.law == LawParams.from_config(cfg) else dataclasses.replace(t, law=LawParams.from_config(cfg))
 
 
-_TABLES: dict = {}        # the process's last tables, by the config's digest without [controller]
+_TABLES: dict = {}        # the process's last tables, by tables_key
+
+# the sections the tables are computed from, whole (besides them: simulation.h and control_period,
+# link.safe_field and eps_d(0); the law's constants are replaced per config)
+TABLE_SECTIONS = ("material", "densities", "quadrature", "dac", "inverse", "initial", "poling", "firmware")
+
+
+def tables_key(cfg: Config) -> str:
+    """sha256 of what choose_core_tables reads of cfg, but the law's constants."""
+    d = to_dict(cfg)
+    part = {k: d[k] for k in TABLE_SECTIONS}
+    part.update(h=cfg.simulation.h, control_period=cfg.simulation.control_period, safe_field=cfg.link.safe_field,
+                eps_d0=reference_offset(cfg))
+    return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()
 
 
 def _choose_core_tables(cfg: Config) -> CoreTables:
@@ -378,13 +397,24 @@ def _choose_core_tables(cfg: Config) -> CoreTables:
                           inverse=dataclasses.replace(cfg.inverse, Fc_median_error=0.0, sigma_c_error=0.0,
                                                       sigma_I_error=0.0))
     plant = plant_model(ref_cfg)
-    plant_state = prepared_state(plant, ref_cfg)
     codes = study_codes(cfg)
     candidates = core_candidates(cfg)
+    # one poling run for the plant and the first candidates (together at most half the plant's nodes;
+    # most studies end among them): the same states as one run each
+    first, nodes = [], 0
+    for pair in candidates:
+        n = pair[0] * (2 * ei_grid(cfg, pair[1])[1] + 1)
+        if first and nodes + n > plant.nodes.count // 2:
+            break
+        first.append(pair)
+        nodes += n
+    models = [HemModel(cfg.material, core_nodes(cfg, *pair)[0]) for pair in first]
+    plant_state, *states = prepared_states([plant, *models], ref_cfg)
+    init = dict(zip(first, states))
     built, plant_eps = {}, {}
 
     def error_of(pair):
-        t = built[pair] = build_core_tables(cfg, *pair)
+        t = built[pair] = build_core_tables(cfg, *pair, init=init.get(pair))
         key = (t.code_lo, t.code_hi)            # the plant's side is the same for every pair of one range
         if key not in plant_eps:
             plant_eps[key] = plant_strains(cfg, t, plant, codes, plant_state)

@@ -38,3 +38,54 @@ def test_a_process_ending_early_is_target_lost(tmp_path, monkeypatch):
     with pytest.raises(TargetLost, match="exited with status 4"):
         NativeEngine().execute(cfg, "sampled", rows.append)
     assert len(rows) == 110
+
+
+def _row_path_log(engine, cfg, scheme, path):
+    """log.csv as the row path writes it: a dict per row into LogWriter.write."""
+    from hemsmc.host.log import LogWriter
+    with LogWriter(path) as log:
+        engine.execute(cfg, scheme, log.write)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("scheme, law", [("paper", "paper"), ("sampled", "discrete")])
+def test_the_native_log_is_the_row_paths_byte_for_byte(tmp_path, scheme, law):
+    """run_to_dir writes the native run in blocks (C formatting): the same bytes as the rows one by one."""
+    require_tool("cc")
+    from hemsmc.host.run import run_to_dir
+    cfg = load(CASE1, "simulation.steps=600", f"controller.law={law}", "quadrature.n_Fc=16", "quadrature.n_EI=16")
+    engine = NativeEngine(tmp_path / "cache")
+    engine.prepare(cfg)
+    rows = _row_path_log(engine, cfg, scheme, tmp_path / "rows.csv")
+    m = run_to_dir(cfg, engine, tmp_path / "run", scheme, figures=False)
+    assert (tmp_path / "run" / "log.csv").read_bytes() == rows
+    assert m["steps"] == 600 and rows.count(b"\n") == 601
+
+
+def test_an_interrupted_native_run_keeps_its_rows(tmp_path, monkeypatch):
+    """Ctrl-C between two blocks: every row of the blocks before it on disk, the same bytes as the row
+    path's first rows, and the note says how many."""
+    require_tool("cc")
+    from hemsmc.host.run import run_to_dir
+    cfg = load(CASE1, "simulation.steps=600", "quadrature.n_Fc=16", "quadrature.n_EI=16")
+    engine = NativeEngine(tmp_path / "cache")
+    engine.prepare(cfg)
+    rows = _row_path_log(engine, cfg, "sampled", tmp_path / "rows.csv")
+    real = NativeEngine.periods
+
+    def interrupted(self, cfg, scheme):               # the records in pieces of 7 periods, Ctrl-C after 3
+        pieces = 0
+        for rec in real(self, cfg, scheme):
+            for i in range(0, rec.size, 7):
+                if pieces == 3:
+                    raise KeyboardInterrupt
+                pieces += 1
+                yield rec[i:i + 7]
+    monkeypatch.setattr(NativeEngine, "periods", interrupted)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt) as exc:
+        run_to_dir(cfg, engine, out, "sampled", figures=False)
+    assert exc.value.__notes__ == [f"partial log: {out / 'log.csv'} (210 of 600 rows)"]
+    kept = (out / "log.csv").read_bytes()
+    assert kept == b"".join(rows.splitlines(keepends=True)[:211])
+    assert not (out / "metrics.json").exists()

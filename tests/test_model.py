@@ -3,7 +3,7 @@ import pytest
 
 from hemsmc.codegen.science import convergence
 from hemsmc.codegen.science.model import Actuator, PhaseFractions, activation_energy, plant_model, prepared_state
-from helpers import load
+from helpers import CASE1, load
 
 
 def known_answer_fields(h=1e-4, steps=3000):
@@ -103,3 +103,29 @@ def test_initial_state_is_virgin():
     assert isinstance(s, PhaseFractions)
     assert np.all(s.x_plus[model.nodes.E_I > 0] == 1) and np.all(s.x_minus[model.nodes.E_I < 0] == 1)
     assert np.all(s.x_90 == 0)
+
+
+
+def test_a_trajectory_is_the_steps_one_by_one():
+    """HemModel.trajectory (the maps of a block of fields at once, in arrays allocated once) gives
+    step's numbers exactly, for one and for several substeps, across block ends; the poling of several
+    models in one run (prepared_states) gives each model's own prepared state, as forward steps it."""
+    from hemsmc.codegen.science.model import poling_field, prepared_states
+    cfg = load(CASE1, "quadrature.n_Fc=12", "quadrature.n_EI=8")
+    model = plant_model(cfg)
+    fields = np.random.default_rng(5).uniform(-2e6, 2e6, 23)
+    for substeps in (1, 3):
+        state = model.initial_state()
+        got = list(model.trajectory(fields, 1e-4, state, substeps, cells=7 * 96))    # blocks of 7 fields
+        assert len(got) == fields.size
+        for E, g in zip(fields.tolist(), got):
+            state = model.step(state, E, 1e-4, substeps)
+            np.testing.assert_array_equal(g.x_plus, state.x_plus)
+            np.testing.assert_array_equal(g.x_minus, state.x_minus)
+    other = plant_model(cfg, n_Fc=4, n_EI=12)
+    poling = poling_field(cfg.poling, cfg.simulation.h)
+    for m, joint in zip((model, other), prepared_states([model, other], cfg)):
+        _, alone = m.forward(poling, cfg.simulation.h, m.initial_state())
+        np.testing.assert_array_equal(joint.x_plus, alone.x_plus)
+        np.testing.assert_array_equal(joint.x_minus, alone.x_minus)
+        np.testing.assert_array_equal(prepared_state(m, cfg).x_minus, alone.x_minus)

@@ -46,33 +46,63 @@ def switching_force_coefficients(mat: Material) -> tuple[np.ndarray, np.ndarray]
     return np.array(slope), np.array(offset)
 
 
-def activation_energy(F, Fc):
-    """Delta G (eq. 3): (1 - F/Fc)^2 Fc/4 for |F| <= Fc, Fc below -Fc, 0 above Fc  [J/m^3]."""
-    F = np.asarray(F, dtype=float)
-    ratio = np.clip(F / Fc, -1.0, 1.0)
-    return (1.0 - ratio) ** 2 * Fc * 0.25
+def activation_energy(F, Fc, out=None):
+    """Delta G (eq. 3): (1 - F/Fc)^2 Fc/4 for |F| <= Fc, Fc below -Fc, 0 above Fc  [J/m^3].
+    `out`: an array of the result's shape to compute in (the same numbers, no temporaries)."""
+    r = np.divide(np.asarray(F, dtype=float), Fc, out=out)
+    r = np.clip(r, -1.0, 1.0, out=out)
+    r = np.subtract(1.0, r, out=out)
+    r = np.square(r, out=out)
+    r = np.multiply(r, Fc, out=out)
+    return np.multiply(r, 0.25, out=out)
 
 
-def transition_rates(mat: Material, E_eff, Fc, force=None) -> np.ndarray:
+def transition_rates(mat: Material, E_eff, Fc, force=None, out=None) -> np.ndarray:
     """p_ab (eq. 2) for RATE_PAIRS at effective fields E_eff and coercive forces Fc, shape (4, n)  [1/s].
-    `force`: switching_force_coefficients(mat), when the caller keeps them."""
+    `force`: switching_force_coefficients(mat), when the caller keeps them; `out`: a (4, n) array to
+    compute in (the same numbers, no temporaries)."""
     slope, offset = force if force is not None else switching_force_coefficients(mat)
-    F = slope[:, None] * np.asarray(E_eff, dtype=float)[None, :] + offset[:, None]
-    return np.exp(-mat.gamma * activation_energy(F, np.asarray(Fc, dtype=float)[None, :])) / mat.tau
+    F = np.multiply(slope[:, None], np.asarray(E_eff, dtype=float)[None, :], out=out)
+    F = np.add(F, offset[:, None], out=out)
+    G = activation_energy(F, np.asarray(Fc, dtype=float)[None, :], out=out)
+    G = np.multiply(-mat.gamma, G, out=out)
+    G = np.exp(G, out=out)
+    return np.divide(G, mat.tau, out=out)
 
 
-def implicit_euler_map(rates: np.ndarray, h: float):
-    """Affine map (M, c) of one implicit Euler step of (1): x_new = M x + c, per node."""
+def implicit_euler_map(rates: np.ndarray, h: float, out=None):
+    """Affine map (M, c) of one implicit Euler step of (1): x_new = M x + c, per node.
+    `out`: an (8, n) array to compute in (rows 0-5 come back as M11 M12 M21 M22 c1 c2)."""
     p_p90, p_90p, p_m90, p_90m = rates
-    a11 = 1.0 + h * (p_90p + p_p90)
-    a12 = h * p_90p
-    a21 = h * p_90m
-    a22 = 1.0 + h * (p_90m + p_m90)
-    r1 = h * p_90p
-    r2 = h * p_90m
-    inv_det = 1.0 / (a11 * a22 - a12 * a21)
-    m11, m12, m21, m22 = a22 * inv_det, -a12 * inv_det, -a21 * inv_det, a11 * inv_det
-    return (m11, m12, m21, m22), (m11 * r1 + m12 * r2, m21 * r1 + m22 * r2)
+    if out is None:
+        out = np.empty((8,) + np.shape(p_p90))
+    m11, m12, m21, m22, c1, c2, a11, inv = out
+    np.multiply(h, p_90p, out=c1)                    # r1 = a12 = h p_90p
+    np.multiply(h, p_90m, out=c2)                    # r2 = a21 = h p_90m
+    np.add(p_90p, p_p90, out=a11)
+    np.multiply(h, a11, out=a11)
+    np.add(1.0, a11, out=a11)                        # a11 = 1 + h (p_90p + p_p90)
+    np.add(p_90m, p_m90, out=m11)
+    np.multiply(h, m11, out=m11)
+    np.add(1.0, m11, out=m11)                        # a22 = 1 + h (p_90m + p_m90)
+    np.multiply(a11, m11, out=inv)
+    np.multiply(c1, c2, out=m22)
+    np.subtract(inv, m22, out=inv)
+    np.divide(1.0, inv, out=inv)                     # 1 / (a11 a22 - a12 a21)
+    np.multiply(a11, inv, out=m22)
+    np.multiply(m11, inv, out=m11)
+    np.negative(c1, out=m12)
+    np.multiply(m12, inv, out=m12)
+    np.negative(c2, out=m21)
+    np.multiply(m21, inv, out=m21)
+    np.multiply(m11, c1, out=a11)
+    np.multiply(m12, c2, out=inv)
+    np.add(a11, inv, out=a11)                        # c1 = m11 r1 + m12 r2
+    np.multiply(m21, c1, out=inv)
+    np.multiply(m22, c2, out=c2)
+    np.add(inv, c2, out=c2)                          # c2 = m21 r1 + m22 r2
+    c1[...] = a11
+    return (m11, m12, m21, m22), (c1, c2)
 
 
 def map_power(M, c, n: int):
@@ -158,21 +188,24 @@ class HemModel:
         xp = np.where(E_I > 0, 1.0, np.where(E_I < 0, 0.0, 0.5))
         return PhaseFractions(xp, 1.0 - xp)
 
-    def trajectory(self, fields, h: float, state: PhaseFractions, substeps: int = 1, cells: int = 1 << 15):
+    def trajectory(self, fields, h: float, state: PhaseFractions, substeps: int = 1, cells: int = 1 << 14):
         """The states after each value of a field sequence, `substeps` implicit Euler steps of size h
         per value (yields PhaseFractions): the same numbers as `step` value by value (the same
-        operations per node), with the rates and maps of a block of values computed in one array
-        operation (about `cells` node-values a block: the block's arrays stay in cache)."""
+        operations per node), with the rates and maps of a block of values (about `cells` node-values)
+        computed in one array operation, in arrays allocated once."""
         fields = np.asarray(fields, dtype=float)
-        E_I, Fc, n = self.nodes.E_I, self.nodes.Fc, self.nodes.E_I.size
-        block = max(1, cells // max(n, 1))
+        E_I, n = self.nodes.E_I, self.nodes.E_I.size
+        block = max(1, min(cells // max(n, 1), fields.size))
+        Fc = np.tile(self.nodes.Fc, block)
+        E_eff, rates, maps = np.empty(block * n), np.empty((4, block * n)), np.empty((8, block * n))
         xp, xm = state.x_plus, state.x_minus
         for start in range(0, fields.size, block):
             E = fields[start:start + block]
-            rates = transition_rates(self.material, (E[:, None] + E_I[None, :]).ravel(),
-                                     np.tile(Fc, E.size), self.force)
-            (m11, m12, m21, m22), (c1, c2) = (tuple(a.reshape(E.size, n) for a in part)
-                                              for part in implicit_euler_map(rates, h))
+            m = E.size * n
+            np.add(E[:, None], E_I[None, :], out=E_eff[:m].reshape(E.size, n))
+            transition_rates(self.material, E_eff[:m], Fc[:m], self.force, out=rates[:, :m])
+            implicit_euler_map(rates[:, :m], h, out=maps[:, :m])
+            m11, m12, m21, m22, c1, c2 = (a.reshape(E.size, n) for a in maps[:6, :m])
             for k in range(E.size):
                 a11, a12, a21, a22, b1, b2 = m11[k], m12[k], m21[k], m22[k], c1[k], c2[k]
                 for _ in range(substeps):
@@ -261,3 +294,18 @@ def prepared_state(model: HemModel, cfg: Config) -> PhaseFractions:
     """The configured initial state, preconditioned by the poling run when enabled."""
     state = model.initial_state(cfg.initial.state)
     return model.final_state(poling_field(cfg.poling, cfg.simulation.h), cfg.simulation.h, state)
+
+
+def prepared_states(models: list[HemModel], cfg: Config) -> list[PhaseFractions]:
+    """prepared_state of each model (all of cfg.material), in one poling run over all their nodes: every
+    node steps on its own, so the numbers are each model's own; the run's fixed cost is paid once."""
+    if any(m.material != cfg.material for m in models):
+        raise ValueError("prepared_states: every model must be of the config's material")
+    cat = np.concatenate
+    nodes = [m.nodes for m in models]
+    joint = HemModel(cfg.material, Nodes(Fc=cat([n.Fc for n in nodes]), E_I=cat([n.E_I for n in nodes]),
+                                         weight=cat([n.weight for n in nodes]), Fc_axis=None, Fc_weight=None,
+                                         EI_axis=None, EI_weight=None))
+    state = prepared_state(joint, cfg)
+    ends = np.cumsum([n.E_I.size for n in nodes])[:-1]
+    return [PhaseFractions(xp, xm) for xp, xm in zip(np.split(state.x_plus, ends), np.split(state.x_minus, ends))]
