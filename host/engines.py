@@ -32,7 +32,6 @@ from hemsmc.codegen.science.simulate import (LOG_COLUMNS, Plant, RunStats, paper
 
 from .link import protocol as P
 from .log import Held
-from .logfmt import formatter
 from .build import build
 from .progress import phase
 from .link.session import LinkError, TargetLost, explain_failure
@@ -118,10 +117,8 @@ class NativeEngine:
 
     def prepare(self, cfg: Config) -> Path:
         """Generate and compile (cached by hash): not part of the timed run. The last build is kept,
-        so the run itself does not even check the build cache again; the log's C formatter
-        (host/logfmt.py) is loaded too."""
+        so the run itself does not even check the build cache again."""
         self._built = built(cfg, "sim", self.cache, self.name, self._built, self.plant)
-        formatter()
         return self._built[1].binary
 
     def core_info(self, cfg: Config) -> dict:

@@ -12,6 +12,7 @@ from hemsmc.codegen.config import Config
 
 from .inputs import check_out_dir, output_dir
 from .log import LogWriter, compute_metrics, read_log, write_metrics
+from .logfmt import formatter
 from .plots import plot_run
 from .progress import Progress, phase
 
@@ -26,11 +27,14 @@ def run_to_dir(cfg: Config, engine, out_dir: Path, scheme: str | None = None,
     out_dir = Path(out_dir)
     check_out_dir(out_dir)
     engine.prepare(cfg)
+    blocks = hasattr(engine, "execute_blocks")      # rows in bulk (the native engine)
+    if blocks:
+        formatter()                                 # the log's C formatter compiled or loaded, before the clock
     progress = Progress(f"{engine.name} {scheme}: closed loop", unit="step")
     with output_dir(out_dir) as wrote, LogWriter(out_dir / "log.csv") as log:
         start = time.perf_counter()
         try:
-            if hasattr(engine, "execute_blocks"):       # rows in bulk (the native engine)
+            if blocks:
                 stats = engine.execute_blocks(cfg, scheme, log.write_block, progress)
             else:
                 stats = engine.execute(cfg, scheme, log.write, progress)
