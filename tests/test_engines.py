@@ -74,13 +74,15 @@ def test_an_interrupted_native_run_keeps_its_rows(tmp_path, monkeypatch):
     real = NativeEngine.periods
 
     def interrupted(self, cfg, scheme):               # the records in pieces of 7 periods, Ctrl-C after 3
-        pieces = 0
+        pieces, pending = 0, None
         for rec in real(self, cfg, scheme):
-            for i in range(0, rec.size, 7):
+            pending = rec if pending is None else np.concatenate([pending, rec])
+            while pending.size >= 7:
                 if pieces == 3:
                     raise KeyboardInterrupt
                 pieces += 1
-                yield rec[i:i + 7]
+                yield pending[:7]
+                pending = pending[7:]
     monkeypatch.setattr(NativeEngine, "periods", interrupted)
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt) as exc:
