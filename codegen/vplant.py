@@ -100,7 +100,18 @@ def require_90(cfg: Config) -> None:
                           f"native plants)")
 
 
+# codes the virtual actuator tabulates at most (a map and a sum for every code of its span, each
+# n_Fc x 6 reals): 2^13 codes keep an 8 Fc-node float plant under 4 MiB, the mps2-an386 image's flash
+VPLANT_CODES_MAX = 1 << 13
+
+
 def build_vplant_tables(cfg: Config) -> VPlantTables:
+    lo, hi = _code_span(cfg)
+    if hi - lo + 1 > VPLANT_CODES_MAX:
+        raise ConfigError(f"dac.bits = {cfg.dac.bits}: the QEMU image's virtual actuator tabulates every code it "
+                          f"can be given ({hi - lo + 1} here, from the inverse's search range and the safe code); "
+                          f"allowed: <= {VPLANT_CODES_MAX} codes (dac.bits <= 13 over half the range), or the host "
+                          f"build (run, hil/stream --native-pty)")
     pcfg = _plant_cfg(cfg)
     core = choose_core_tables(pcfg) if not cfg.firmware.n_Fc else build_core_tables(pcfg, cfg.firmware.n_Fc)
     h, N = cfg.simulation.h, cfg.simulation.control_period

@@ -597,7 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a case (repeatable; default case1=paper_case1, case2=paper_case2)")
     _add_engine(p)
     p.add_argument("--bits", type=int, nargs="+", default=[6, 8, 10, 12],
-                   help="DAC widths m of the floor study (default 6 8 10 12; the widest also at 10 kHz)")
+                   help="DAC widths m of the floor study (default 6 8 10 12; the widest and 16 also at 10 kHz)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a value in every case's config")
     p.add_argument("--no-html", action="store_true", help="skip summary.html (the report with figures inlined)")

@@ -66,13 +66,16 @@ class FloorVariant:
 FAST_SIMULATION = dict(h=2e-5, control_period=5)
 
 
+FAST_BITS = 16        # the 16-bit DAC at 10 kHz (configs/fast16_case1.toml) is a row of every floor study
+
+
 def floor_study(floor_bits=(6, 8, 10, 12)) -> list[FloorVariant]:
     """The floor study's rows: one per DAC width (append variants for other control rates etc.),
-    and the widest once more at 10 kHz."""
+    then at 10 kHz the widest and m = 16."""
     rows = [FloorVariant(f"m = {bits}", f"floor_m{bits}", dict(dac=dict(bits=bits))) for bits in floor_bits]
-    widest = max(floor_bits)
-    return rows + [FloorVariant(f"m = {widest}, 10 kHz", f"floor_m{widest}_10kHz",
-                                dict(dac=dict(bits=widest), simulation=FAST_SIMULATION))]
+    return rows + [FloorVariant(f"m = {bits}, 10 kHz", f"floor_m{bits}_10kHz",
+                                dict(dac=dict(bits=bits), simulation=FAST_SIMULATION))
+                   for bits in sorted({max(floor_bits), FAST_BITS})]
 
 
 def reference_motion_floor(cfg: Config) -> float:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hemsmc.codegen import render
-from hemsmc.codegen.config import dac_code_of, dac_field, dac_step
+from hemsmc.codegen.config import ConfigError, dac_code_of, dac_field, dac_step
 from hemsmc.codegen.science.control import Measurement, ReferenceController
 from hemsmc.codegen.science.model import plant_model, prepared_state
 from hemsmc.codegen.science.simulate import run
@@ -410,3 +410,21 @@ def test_tables_are_shared_by_configs_that_differ_only_in_what_they_do_not_read(
     for ov in ("inverse.Fc_median_error=0.01", "simulation.h=5e-5", "link.safe_field=1e5", "reference.offset=2.9e-4",
                "poling.cycles=3", "firmware.accuracy=2e-3", "dac.bits=9", "material.tau=0.08"):
         assert tables_key(load(sampled1, ov)) != tables_key(base), ov
+
+
+def test_a_16_bit_dac_at_10_khz_fits_its_budget_and_tracks_at_its_floor(tmp_path):
+    """fast16_case1 (m = 16 at 10 kHz): the core's tables within firmware.flash_budget; the generated
+    float core against the converged plant lands within 1.3 times the floor (half a DAC level + half a
+    period of reference motion); the QEMU image's virtual actuator, a map for every code, refuses a span
+    of 2^15 codes in one line."""
+    from hemsmc.codegen.vplant import build_vplant_tables
+    from hemsmc.host.experiment import predicted_floor
+    from hemsmc.host.run import run_to_dir
+    require_tool("cc")
+    cfg = load(ROOT / "configs" / "fast16_case1.toml")
+    t = choose_core_tables(cfg)
+    assert cfg.dac.bits == 16 and t.flash_bytes(4) <= cfg.firmware.flash_budget
+    m = run_to_dir(cfg, NativeEngine(tmp_path / "cache"), tmp_path / "run", "sampled", figures=False)
+    assert m["max_abs_err_settled"] <= 1.3 * predicted_floor(cfg)
+    with pytest.raises(ConfigError, match=r"dac.bits = 16: the QEMU image's virtual actuator .* allowed: <= 8192"):
+        build_vplant_tables(cfg)

@@ -105,7 +105,7 @@ def test_dac_code_range_matches_search_range():
 def test_every_shipped_config_loads_with_the_dac_keys():
     shipped = sorted(p for p in CASE1.parent.glob("*.toml") if not p.name.startswith(("sweep_", "compare_")))  # specs
     names = {p.name for p in shipped}
-    assert {"sampled12_case1.toml", "fast12_case1.toml"} <= names
+    assert {"sampled12_case1.toml", "fast12_case1.toml", "fast16_case1.toml"} <= names
     for path in shipped:
         cfg = config.load(path)
         assert cfg.dac.mapping in ("reference", "endpoints") and cfg.firmware.map_spacing > 0

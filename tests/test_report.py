@@ -66,9 +66,11 @@ def test_one_run_per_config_and_headings_before_their_runs(experiment):
     out, summary, events = experiment
     # the floor at the config's m is the first case's discrete run: referenced, not computed again
     assert not (out / "floor_m8").exists() and (out / "floor_m6").is_dir()
-    assert [r["run"] for r in summary["floor"]] == ["floor_m6", "case1_sampled_discrete", "floor_m8_10kHz"]
-    fast = summary["floor"][-1]
+    assert [r["run"] for r in summary["floor"]] == ["floor_m6", "case1_sampled_discrete", "floor_m8_10kHz",
+                                                   "floor_m16_10kHz"]
+    fast, fast16 = summary["floor"][-2:]
     assert fast["control_rate_hz"] == pytest.approx(1e4) and fast["bits"] == 8
+    assert fast16["control_rate_hz"] == pytest.approx(1e4) and fast16["bits"] == 16
     runs = [e for e in events if e.startswith("RUN")]
     cal = summary["calibration"].values()
     assert len(runs) == len(summary["runs"]) - len(cal) + sum(len(c["iterations"]) for c in cal)
