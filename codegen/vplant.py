@@ -105,13 +105,25 @@ def require_90(cfg: Config) -> None:
 VPLANT_CODES_MAX = 1 << 13
 
 
-def build_vplant_tables(cfg: Config) -> VPlantTables:
+def fits(cfg: Config) -> bool:
+    """Whether an MCU image can carry the virtual actuator of cfg (its tables: a map for every code)."""
     lo, hi = _code_span(cfg)
-    if hi - lo + 1 > VPLANT_CODES_MAX:
+    return hi - lo + 1 <= VPLANT_CODES_MAX
+
+
+def require_fits(cfg: Config) -> None:
+    """Refuse a real-time run on an image that has no virtual actuator: too many codes to tabulate (an
+    image is built without one then; a lockstep session, whose plant is the host's, runs on it)."""
+    if not fits(cfg):
+        lo, hi = _code_span(cfg)
         raise ConfigError(f"dac.bits = {cfg.dac.bits}: the QEMU image's virtual actuator tabulates every code it "
                           f"can be given ({hi - lo + 1} here, from the inverse's search range and the safe code); "
-                          f"allowed: <= {VPLANT_CODES_MAX} codes (dac.bits <= 13 over half the range), or the host "
-                          f"build (run, hil/stream --native-pty)")
+                          f"allowed: <= {VPLANT_CODES_MAX} codes (dac.bits <= 13 over half the range); hil --qemu "
+                          f"runs without it, and stream on the host build (--native-pty)")
+
+
+def build_vplant_tables(cfg: Config) -> VPlantTables:
+    require_fits(cfg)
     pcfg = _plant_cfg(cfg)
     core = choose_core_tables(pcfg) if not cfg.firmware.n_Fc else build_core_tables(pcfg, cfg.firmware.n_Fc)
     h, N = cfg.simulation.h, cfg.simulation.control_period

@@ -133,8 +133,9 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     report_path = directory / "gen" / "hemsmc_report.json"
     if binary.exists() and report_path.exists():
         return Build(target, directory, binary, json.loads(report_path.read_text()))
-    # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read
-    gen = render.generate(cfg, plant=(target in HOST_TARGETS), vplant=(target in VIRTUAL_ACTUATOR_TARGETS),
+    # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read, when
+    # it can hold its tables (stream --qemu refuses a config it cannot: vplant.require_fits)
+    gen = render.generate(cfg, plant=(target in HOST_TARGETS), vplant=_virtual(cfg, target, plant),
                           tables=tables, plant_cfg=plant)
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -143,7 +144,7 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
         if target in HOST_TARGETS:
             _compile_host(cfg, cc, tmp, target, Path(cache or cache_root()) / "obj")
         else:
-            _compile_mcu(cfg, tmp, target, profile)
+            _compile_mcu(cfg, tmp, target, profile, _virtual(cfg, target, plant))
             gen.report["size"] = elf_size(tmp / "hemsmc.elf")
             (tmp / "gen" / "hemsmc_report.json").write_text(json.dumps(gen.report, indent=2) + "\n")
     except BaseException:
@@ -198,9 +199,14 @@ def board_make_vars(cfg: Config, profile) -> list[str]:
     return make_vars(profile, cfg)
 
 
-def _compile_mcu(cfg: Config, directory: Path, target: str, profile=None) -> None:
+def _virtual(cfg: Config, target: str, plant: Config | None) -> bool:
+    """Whether the image of `target` carries a virtual actuator (of the plant's config)."""
+    from hemsmc.codegen.vplant import fits
+    return target in VIRTUAL_ACTUATOR_TARGETS and fits(plant if plant is not None else cfg)
+
+
+def _compile_mcu(cfg: Config, directory: Path, target: str, profile=None, virtual: bool = False) -> None:
     board = FIRMWARE_DIR / "boards" / target
-    virtual = target in VIRTUAL_ACTUATOR_TARGETS
     gen_srcs = ["hemsmc_core.c"] + (["hemsmc_vplant.c"] if virtual else [])
     srcs = " ".join(str(p) for p in [*(directory / "gen" / g for g in gen_srcs),
                                     *[FIRMWARE_DIR / s for s in FIRMWARE_SOURCES]])

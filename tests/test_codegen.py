@@ -415,12 +415,15 @@ def test_tables_are_shared_by_configs_that_differ_only_in_what_they_do_not_read(
 def test_a_16_bit_dac_at_10_khz_fits_its_budget_and_tracks_at_its_floor(tmp_path):
     """fast16_case1 (m = 16 at 10 kHz): the core's tables within firmware.flash_budget; the generated
     float core against the converged plant lands within 1.3 times the floor (half a DAC level + half a
-    period of reference motion); the QEMU image's virtual actuator, a map for every code, refuses a span
-    of 2^15 codes in one line."""
+    period of reference motion); the QEMU image cannot hold a virtual actuator of 2^15 codes (a map for
+    every code): it is built without one (hil --qemu steps the host's plant), and a real-time run on it
+    is refused in one line before anything is written."""
     from hemsmc.codegen.vplant import build_vplant_tables
     from hemsmc.host.experiment import predicted_floor
     from hemsmc.host.run import run_to_dir
+    from hemsmc.host.stream.run import run_stream
     require_tool("cc")
+    require_tool("arm-none-eabi-gcc")
     cfg = load(ROOT / "configs" / "fast16_case1.toml")
     t = choose_core_tables(cfg)
     assert cfg.dac.bits == 16 and t.flash_bytes(4) <= cfg.firmware.flash_budget
@@ -428,3 +431,8 @@ def test_a_16_bit_dac_at_10_khz_fits_its_budget_and_tracks_at_its_floor(tmp_path
     assert m["max_abs_err_settled"] <= 1.3 * predicted_floor(cfg)
     with pytest.raises(ConfigError, match=r"dac.bits = 16: the QEMU image's virtual actuator .* allowed: <= 8192"):
         build_vplant_tables(cfg)
+    image = build(cfg, "mps2-an386", tmp_path / "cache")
+    assert image.binary.exists() and not (image.directory / "gen" / "hemsmc_vplant.c").exists()
+    with pytest.raises(ConfigError, match=r"dac.bits = 16: .* hil --qemu runs without it"):
+        run_stream(cfg, tmp_path / "rt", "qemu", cache=tmp_path / "cache", figures=False, progress=False)
+    assert not (tmp_path / "rt").exists()

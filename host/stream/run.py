@@ -166,10 +166,12 @@ def run_stream(cfg: Config, out_dir: Path, mode: str, port: str | None = None, r
     if reference not in P.RT_SOURCES:
         raise StreamUsageError(f"--reference {reference}: must be one of {', '.join(P.RT_SOURCES)}")
     from ..engines import plant_of, plant_spec
-    from hemsmc.codegen.vplant import require_90
+    from hemsmc.codegen.vplant import require_90, require_fits
     plant = plant_spec(plant)
     pcfg = plant_of(cfg, plant)
     require_90(pcfg)
+    if mode == "qemu":
+        require_fits(pcfg)
     if not pcfg.plant.ideal:
         from hemsmc.codegen.config import to_dict
         key = next(iter(to_dict(pcfg)["plant"]))
