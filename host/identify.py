@@ -167,12 +167,12 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
     measured: the excitation's rows are on disk as they come."""
     from .fit.data import load_loops
     from .fit.driver import parse_keys, parse_nodes, run_fit
+    from .fit.solve import require_scipy
     from .inputs import check_out_dir
     from .link.session import LinkError
     from .stream.run import run_stream
     out = Path(out)
     check_out_dir(out)
-    from .fit.solve import require_scipy
     require_scipy()
     step, fields, info = plan(cfg, excitation)       # every bad input refused before anything is written
     parse_keys(keys, cfg, "plant", {})
@@ -190,17 +190,16 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
                        figures=False, cache=cache, case="excitation", wrap=wrap, plant=plant)
     except (KeyboardInterrupt, LinkError) as exc:      # what was measured is kept, and named
         if (out / "excite" / "log.csv").exists():
-            n = write_loops(out / "excite" / "log.csv", out / "loops.csv", T)
-            exc.add_note(f"the loops measured so far: {out / 'loops.csv'} ({n} samples); nothing fitted")
+            exc.add_note(_kept(out, write_loops(out / "excite" / "log.csv", out / "loops.csv", T)))
         raise
     summary["excite"] = {k: m.get(k) for k in ("periods", "rows_logged", "telemetry_lost", "ended_by", "safe_at_end",
                                                  "dac_code_at_end", "wall_s")}
     n = write_loops(out / "excite" / "log.csv", out / "loops.csv", T)
     if m.get("ended_by") != "done":
         (out / "identify.json").write_text(json.dumps(summary, indent=2) + "\n")
+        at = "its safe code" if m.get("safe_at_end") else f"code {m.get('dac_code_at_end')}"
         raise LinkError(f"the excitation ended early ({m.get('ended_by')}) after {m.get('periods')} of "
-                        f"{info['periods']} periods, the target at {'its safe code' if m.get('safe_at_end') else 'code ' + str(m.get('dac_code_at_end'))}; "
-                        f"the loops measured so far: {out / 'loops.csv'} ({n} samples); nothing fitted")
+                        f"{info['periods']} periods, the target at {at}; {_kept(out, n)}")
     report(f"identify: {n} samples in {out / 'loops.csv'} ({m.get('telemetry_lost', 0)} telemetry rows lost); "
            f"fitting {keys}")
     data = load_loops(out / "loops.csv")
@@ -230,6 +229,10 @@ def identify(cfg: Config, out: Path, mode: str, port: str | None = None, excitat
                f"{_pct(f.get('rms_range_err_settled'))} / {_pct(f.get('max_range_err_settled'))}")
     (out / "identify.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _kept(out: Path, samples: int) -> str:
+    return f"the loops measured so far: {out / 'loops.csv'} ({samples} samples); nothing fitted"
 
 
 def _pct(v) -> str:
