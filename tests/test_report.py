@@ -163,7 +163,7 @@ def test_every_figure_title_names_the_run(experiment):
             assert all(w in title for w in want), (run, name, title)
             plt.close(fig)
     fig = overview.floor_figure(summary)
-    assert all(w in _suptitle(fig) for w in ("case 1", "sampled scheme", "discrete law", "m = 6 … 8",
+    assert all(w in _suptitle(fig) for w in ("case 1", "sampled scheme", "discrete law", "m = 6 … 16",
                                              "1 kHz, 10 kHz control", "e_max"))
     for ax in overview.calibration_figure(summary).axes[:1]:
         assert all(w in ax.get_title() for w in ("paper scheme", "law (21)", "m = 8", "1 kHz control", "e_max"))
@@ -259,7 +259,7 @@ def test_floor_figure_marks_every_series_and_leaves_the_width_to_the_plot(experi
     fig.canvas.draw()
     ax = fig.axes[0]
     fast = [r for r in summary["floor"] if r["control_rate_hz"] > 5e3]
-    assert len(fast) == 1                              # the 10 kHz row: one point per series
+    assert [r["bits"] for r in fast] == [8, 16]        # the 10 kHz rows: the widest and m = 16
     lines = {line.get_label(): line for line in ax.lines}
     for label, line in lines.items():
         assert _marked(line), label                    # a single point without a marker draws nothing
@@ -267,8 +267,9 @@ def test_floor_figure_marks_every_series_and_leaves_the_width_to_the_plot(experi
     for label, key in (("measured max |ε − εd| (settled) (10 kHz)", "max_abs_err_settled"),
                        ("predicted floor: ½ DAC level + ½ period of motion (10 kHz)", "floor"),
                        ("½ period of reference motion (10 kHz)", "half_period_motion")):
-        (x,), (y,) = lines[label].get_data()
-        assert x == fast[0]["bits"] and y == pytest.approx(fast[0][key] * 1e6) and lo < y < hi
+        x, y = lines[label].get_data()
+        assert list(x) == [r["bits"] for r in fast]
+        assert list(y) == pytest.approx([r[key] * 1e6 for r in fast]) and all(lo < v < hi for v in y)
     # the legend sits below the plot, not beside it: the axes keep most of the width
     legend = fig.legends[0].get_window_extent()
     box = ax.get_window_extent()
@@ -332,5 +333,5 @@ def test_experiment_into_an_experiment_of_other_bits_is_refused(experiment, caps
     status = cli.main(["experiment", "--engine", "numpy", "--bits", "7", "--case", f"case1={CASE1}",
                        "--set", SHORT[0], "--out", str(out)])
     err = capsys.readouterr().err
-    assert status == 2 and err.count("\n") == 1 and "floor_m6" in err and "--force" in err
+    assert status == 2 and err.count("\n") == 1 and "floor_m16_10kHz" in err and "--force" in err
     assert sorted(p.name for p in out.iterdir()) == before
