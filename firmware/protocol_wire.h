@@ -83,6 +83,25 @@
 #define HEMSMC_RT_F_SKIPPED 0x20   /* no update this period (the previous one overran): the code is held */
 #define HEMSMC_RT_F_REJECTED 0x40   /* the core rejected the input (NaN, inf, out of range) */
 
+/* the native batch process's record (sim_batch.c): HEMSMC_BATCH_AT_<FIELD> offsets, then the
+ * plant steps' eps and eps_mat, P = control_period f64 each */
+#define HEMSMC_BATCH_AT_STATUS 0
+#define HEMSMC_BATCH_AT_EVALUATIONS 1
+#define HEMSMC_BATCH_AT_CYCLE 2
+#define HEMSMC_BATCH_AT_CAP 3
+#define HEMSMC_BATCH_AT_CODE 4
+#define HEMSMC_BATCH_AT_ITERATIONS 6
+#define HEMSMC_BATCH_AT_MICROS 8
+#define HEMSMC_BATCH_AT_PAD 12
+#define HEMSMC_BATCH_AT_FIELD 16
+#define HEMSMC_BATCH_AT_U 24
+#define HEMSMC_BATCH_AT_S 32
+#define HEMSMC_BATCH_AT_EPS_MAT_EST 40
+#define HEMSMC_BATCH_AT_RESIDUAL_KEPT 48
+#define HEMSMC_BATCH_AT_EPS(P) (56 + 0 * (P))
+#define HEMSMC_BATCH_AT_EPS_MAT(P) (56 + 8 * (P))
+#define HEMSMC_BATCH_RECORD(P) (56 + 16 * (P))
+
 /* body layouts: HEMSMC_<MESSAGE>_AT_<FIELD> offsets, HEMSMC_<MESSAGE>_BODY lengths */
 #define HEMSMC_HELLO_AT_SESSION 0
 #define HEMSMC_HELLO_BODY 4

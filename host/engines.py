@@ -31,15 +31,14 @@ from hemsmc.codegen.science.simulate import (LOG_COLUMNS, Plant, RunStats, paper
                                      reference_strains, run)
 
 from .link import protocol as P
+from .link import wire as W
 from .log import Held
 from .build import build
 from .progress import phase
 from .link.session import LinkError, TargetLost, explain_failure
 from .link.transport import stop_process
 
-_BATCH_HEAD = [("status", "u1"), ("evaluations", "u1"), ("cycle", "u1"), ("cap", "u1"), ("code", "<u2"),
-               ("iterations", "<u2"), ("micros", "<u4"), ("pad", "<u4"), ("field", "<f8"), ("u", "<f8"),
-               ("s", "<f8"), ("eps_mat_est", "<f8"), ("residual_kept", "<f8")]
+_NUMPY = {"u8": "u1", "u16": "<u2", "u32": "<u4", "f64": "<f8"}
 
 
 @dataclass(frozen=True)
@@ -65,8 +64,9 @@ def plant_of(cfg: Config, plant: PlantSpec | None) -> Config:
 
 
 def batch_dtype(period: int) -> np.dtype:
-    """One record of firmware/boards/host/sim_batch.c: a control period."""
-    return np.dtype(_BATCH_HEAD + [("eps", "<f8", (period,)), ("eps_mat", "<f8", (period,))])
+    """One record of firmware/boards/host/sim_batch.c: a control period (its layout: wire.BATCH_RECORD)."""
+    return np.dtype([(name, _NUMPY[kind]) for name, kind in W.BATCH_RECORD]
+                    + [(name, "<f8", (period,)) for name in W.BATCH_STEPS])
 
 
 class ReferenceEngine:

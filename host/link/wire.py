@@ -147,6 +147,15 @@ REPEATED = {"RT_REF": [("eps_ref", "real"), ("eps_ref_dot", "real")],
             "SIM_ROWS": [("eps", "f64"), ("eps_mat", "f64")]}   # SIM_ROWS: control_period times
 
 
+# The native batch process's record (firmware/boards/host/sim_batch.c -> host/engines.py batch_dtype), one
+# a control period on its stdout, little-endian, no framing: this fixed part, then eps and eps_mat of
+# each of the period's simulation.control_period plant steps (f64 each). Not a message of the link.
+BATCH_RECORD = [("status", "u8"), ("evaluations", "u8"), ("cycle", "u8"), ("cap", "u8"), ("code", "u16"),
+                ("iterations", "u16"), ("micros", "u32"), ("pad", "u32"), ("field", "f64"), ("u", "f64"),
+                ("s", "f64"), ("eps_mat_est", "f64"), ("residual_kept", "f64")]
+BATCH_STEPS = ("eps", "eps_mat")      # then these, control_period f64 each
+
+
 def _size(kind: str, real_size: int) -> int:
     return real_size if kind == "real" else SIZES[kind]
 
@@ -240,6 +249,14 @@ def render_header() -> str:
     out += [f"#define HEMSMC_RT_{name} {code}" for code, (name, _) in RT_STATES.items()]
     out += [f"#define HEMSMC_RT_END_{name} {code}   /* {text} */" for code, (name, text) in RT_REASONS.items()]
     out += [f"#define HEMSMC_RT_F_{c_name} 0x{bit:02X}   /* {doc} */" for c_name, _, bit, doc in RT_FLAGS]
+    out += ["", "/* the native batch process's record (sim_batch.c): HEMSMC_BATCH_AT_<FIELD> offsets, then the",
+            " * plant steps' eps and eps_mat, P = control_period f64 each */"]
+    at = 0
+    for name, kind in BATCH_RECORD:
+        out.append(f"#define HEMSMC_BATCH_AT_{name.upper()} {at}")
+        at += SIZES[kind]
+    out += [f"#define HEMSMC_BATCH_AT_{name.upper()}(P) ({at} + {8 * i} * (P))" for i, name in enumerate(BATCH_STEPS)]
+    out += [f"#define HEMSMC_BATCH_RECORD(P) ({at} + {8 * len(BATCH_STEPS)} * (P))"]
     out += ["", "/* body layouts: HEMSMC_<MESSAGE>_AT_<FIELD> offsets, HEMSMC_<MESSAGE>_BODY lengths */"]
     for message in LAYOUTS:
         out += _c_layout(message)

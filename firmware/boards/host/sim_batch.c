@@ -4,7 +4,8 @@
  *
  * stdin : scheme u8 (0 paper, 1 sampled), eps0 f64, periods u32, then per period eps_ref f64,
  *         eps_ref_dot f64 (the reference at the update time), all little-endian.
- * stdout: per period HEMSMC_BATCH_RECORD bytes (layout below; host/engines.py BATCH_DTYPE reads it).
+ * stdout: per period HEMSMC_BATCH_RECORD(P) bytes, P = HEMSMC_CONTROL_PERIOD: the layout of
+ *         host/link/wire.py BATCH_RECORD, rendered into protocol_wire.h (host/engines.py reads it by the same).
  * Exit status: 0 all periods done; 2 bad or short input; 3 a period was rejected (its record has
  * status 1 and is the last one written). */
 #define _POSIX_C_SOURCE 200809L
@@ -13,15 +14,11 @@
 #include <time.h>
 
 #include "hemsmc_plant.h"
-
-/* status u8, evaluations u8, cycle u8, cap u8, code u16, iterations u16, micros u32,
- * field u s eps_mat_est residual_kept f64, eps[P] f64, eps_mat[P] f64 */
-#define HEMSMC_BATCH_HEAD 16
-#define HEMSMC_BATCH_RECORD (HEMSMC_BATCH_HEAD + 8 * 5 + 16 * HEMSMC_CONTROL_PERIOD)
+#include "protocol_wire.h"
 
 static hemsmc_sim sim;
 static hemsmc_period res;
-static unsigned char record[HEMSMC_BATCH_RECORD];
+static unsigned char record[HEMSMC_BATCH_RECORD(HEMSMC_CONTROL_PERIOD)];
 
 static unsigned long micros(void)
 {
@@ -34,6 +31,12 @@ static void put_u16(unsigned char *p, unsigned v)
 {
     p[0] = (unsigned char)(v & 0xffu);
     p[1] = (unsigned char)((v >> 8) & 0xffu);
+}
+
+static void put_u32(unsigned char *p, unsigned long v)
+{
+    put_u16(p, (unsigned)(v & 0xffffu));
+    put_u16(p + 2, (unsigned)((v >> 16) & 0xffffu));
 }
 
 static void put_f64(unsigned char *p, double v)
@@ -58,7 +61,6 @@ int main(void)
               (unsigned long)head[12] << 24;
     hemsmc_sim_init(&sim, head[0], eps0);
     for (k = 0; k < periods; ++k) {
-        unsigned char *p = record + HEMSMC_BATCH_HEAD;
         unsigned long t0, dt;
         int i, status;
         if (!read_exact(ref, sizeof ref))
@@ -66,23 +68,22 @@ int main(void)
         t0 = micros();
         status = hemsmc_sim_period(&sim, ref[0], ref[1], &res) == HEMSMC_OK ? 0 : 1;
         dt = micros() - t0;
-        record[0] = (unsigned char)status;
-        record[1] = res.out.evaluations;
-        record[2] = res.cycle;
-        record[3] = res.cap;
-        put_u16(record + 4, res.out.code);
-        put_u16(record + 6, res.iterations);
-        put_u16(record + 8, (unsigned)(dt & 0xffffu));
-        put_u16(record + 10, (unsigned)((dt >> 16) & 0xffffu));
-        memset(record + 12, 0, 4);
-        put_f64(p, (double)res.out.field);
-        put_f64(p + 8, (double)res.out.u);
-        put_f64(p + 16, (double)res.out.s);
-        put_f64(p + 24, (double)res.out.eps_mat_est);
-        put_f64(p + 32, res.residual_kept);
+        record[HEMSMC_BATCH_AT_STATUS] = (unsigned char)status;
+        record[HEMSMC_BATCH_AT_EVALUATIONS] = res.out.evaluations;
+        record[HEMSMC_BATCH_AT_CYCLE] = res.cycle;
+        record[HEMSMC_BATCH_AT_CAP] = res.cap;
+        put_u16(record + HEMSMC_BATCH_AT_CODE, res.out.code);
+        put_u16(record + HEMSMC_BATCH_AT_ITERATIONS, res.iterations);
+        put_u32(record + HEMSMC_BATCH_AT_MICROS, dt);
+        put_u32(record + HEMSMC_BATCH_AT_PAD, 0);
+        put_f64(record + HEMSMC_BATCH_AT_FIELD, (double)res.out.field);
+        put_f64(record + HEMSMC_BATCH_AT_U, (double)res.out.u);
+        put_f64(record + HEMSMC_BATCH_AT_S, (double)res.out.s);
+        put_f64(record + HEMSMC_BATCH_AT_EPS_MAT_EST, (double)res.out.eps_mat_est);
+        put_f64(record + HEMSMC_BATCH_AT_RESIDUAL_KEPT, res.residual_kept);
         for (i = 0; i < HEMSMC_CONTROL_PERIOD; ++i) {
-            put_f64(p + 40 + 8 * i, res.eps[i]);
-            put_f64(p + 40 + 8 * (HEMSMC_CONTROL_PERIOD + i), res.eps_mat[i]);
+            put_f64(record + HEMSMC_BATCH_AT_EPS(HEMSMC_CONTROL_PERIOD) + 8 * i, res.eps[i]);
+            put_f64(record + HEMSMC_BATCH_AT_EPS_MAT(HEMSMC_CONTROL_PERIOD) + 8 * i, res.eps_mat[i]);
         }
         fwrite(record, 1, sizeof record, stdout);
         if (status) {
