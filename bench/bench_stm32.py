@@ -44,6 +44,7 @@ HCLK = 168e6
 WAIT_STATES = 5
 LINE = 16            # bytes of a flash line and of an ART D-cache line (128 bits)
 DCACHE_LINES = 8
+MAP_STRIDE = 4       # reals of a map row in hemsmc_maps (HEMSMC_MAP_STRIDE)
 SRAM, FLASH = 128 * 1024, 1024 * 1024
 
 
@@ -64,10 +65,10 @@ def symbols(elf: Path) -> dict:
     return syms
 
 
-def misses_of_pass(k: int, d: dict, maps: int, weight: int, real: int) -> int:
+def misses_of_pass(k: int, d: dict, maps: int, consts: int, real: int) -> int:
     """ART D-cache misses of one period pass of the core (grid_pass in hemsmc_core.c) at grid point
     k, from a cold cache: per Fc node i the map rows of its E_I nodes, HEMSMC_ROW_STEP rows apart
-    from row (i, k), and the node weights."""
+    from row (i, k), and each node's two weighted affine terms of grid point k."""
     cache: OrderedDict = OrderedDict()
     misses = 0
 
@@ -84,10 +85,10 @@ def misses_of_pass(k: int, d: dict, maps: int, weight: int, real: int) -> int:
 
     n_fc, n_ei, row_step = d["HEMSMC_N_FC"], d["HEMSMC_N_EI"], d["HEMSMC_ROW_STEP"]
     for i in range(n_fc):
-        m = maps + (i * d["HEMSMC_N_GRID"] + k) * 6 * real
+        m = maps + (i * d["HEMSMC_N_GRID"] + k) * MAP_STRIDE * real
         for j in range(n_ei):
-            read(m + j * row_step * 6 * real, 6 * real)
-            read(weight + (i * n_ei + j) * real, real)
+            read(m + j * row_step * MAP_STRIDE * real, MAP_STRIDE * real)
+            read(consts + ((k * n_fc + i) * n_ei + j) * 2 * real, 2 * real)
     return misses
 
 
@@ -98,12 +99,12 @@ def estimate(image, metrics: dict) -> dict:
     gen = image.directory / "gen"
     d = defines(gen / "hemsmc_config.h")
     syms = symbols(image.binary)
-    needed = ("hemsmc_maps", "hemsmc_weight", "hemsmc_update")
+    needed = ("hemsmc_maps", "hemsmc_consts", "hemsmc_update")
     missing = [s for s in needed if s not in syms]
     if missing:
         raise RuntimeError(f"symbols {missing} not in the image: the core changed, update this model")
     real = d["HEMSMC_REAL_SIZE"]
-    per_pass = [misses_of_pass(k, d, syms["hemsmc_maps"][0], syms["hemsmc_weight"][0], real)
+    per_pass = [misses_of_pass(k, d, syms["hemsmc_maps"][0], syms["hemsmc_consts"][0], real)
                 for k in range(d["HEMSMC_N_CELLS"] + 1)]
     updates = metrics["control_updates"]
     trials_mean = metrics["inverse_evaluations"] / updates

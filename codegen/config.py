@@ -207,10 +207,11 @@ class Firmware:
     """The generated core: real type, reduced quadrature (n_Fc = 0: chosen for `accuracy`), the
     effective-field spacing of its period maps (a power-of-two number of DAC codes, at most
     map_spacing; codes in between blend the two neighbouring maps' results), budgets.
-    `search_window`: how far the inverse's search may move the code in one update, in grid points of
-    the maps from the grid point nearest the last code (0: the whole search range); a bound on the
-    period passes of every update (1: two passes), a slew limit of W - 1/2 to W + 1/2 map cells a
-    control period."""
+    `search_window`: how far the inverse's search may move the code in one update, in map spacings
+    from the grid point nearest the last code (0: the whole search range); a bound on the period
+    passes of every update (1: two passes where the maps are map_spacing apart), a slew limit of
+    W - 1/2 to W + 1/2 map spacings a control period. Where the E_I stride makes the maps finer than
+    map_spacing the window takes as many more grid points (and passes) as it must to reach as far."""
     real: str = _choice("float", "double")
     accuracy: float = _num(0.0, 0.1, lo_open=True)
     n_Fc: int = _num(0, 512, integer=True)

@@ -238,8 +238,8 @@ TABLES_BLOB = "hemsmc_tables.bin"
 
 def tables_blob(t: CoreTables, real: str) -> bytes:
     """The core's arrays, start code and the law's gains as the host batch process loads them
-    (hemsmc_tables.h under HEMSMC_TABLES_LOADED): maps, E_I offsets (int16), weights, initial x+ and x-
-    in the core's real type, the start code (uint16), then lambda, eta, e_max, disturbance_gain and, for
+    (hemsmc_tables.h under HEMSMC_TABLES_LOADED): maps, the nodes' weighted affine terms, E_I offsets
+    (int16), the weighted initial x+ and x- in the core's real type, the start code (uint16), then lambda, eta, e_max, disturbance_gain and, for
     a baseline law, kp, ki T, kd T, the derivative's pole; little-endian, in this order; each value the
     one its C literal in hemsmc_tables.h has (float: to_float32, as c_float_array; double: exact)."""
     def reals(v):
@@ -248,8 +248,8 @@ def tables_blob(t: CoreTables, real: str) -> bytes:
     gains = [law.lam, law.eta, law.e_max, law.disturbance_gain]
     if law.law in BASELINE_LAWS:
         gains += [law.kp, law.ki_t, law.kd_t, law.d_pole]
-    return b"".join([reals(t.maps), np.asarray(t.ei_offsets, dtype="<i2").tobytes(), reals(t.weight),
-                     reals(t.init_plus), reals(t.init_minus), np.uint16(t.start_code).astype("<u2").tobytes(),
+    return b"".join([reals(t.core_maps), reals(t.core_consts), np.asarray(t.ei_offsets, dtype="<i2").tobytes(),
+                     *(reals(x) for x in t.core_init), np.uint16(t.start_code).astype("<u2").tobytes(),
                      reals(np.array(gains, dtype=float))])
 
 

@@ -7,8 +7,11 @@ number of DAC codes (trapezoid weights). The affine map of one whole control
 period (implicit Euler, `control_period` substeps, field held) is tabulated per
 (Fc node i, effective field) on a grid every `pitch` codes, a power of two that
 divides the E_I spacing: at a grid code c node (i, j) meets the map row of
-c + offset_j, so a pass over the nodes is six loads and six multiply-adds per
-node. A code between two grid points takes the blend of the two passes'
+c + offset_j. The core keeps each node's phase fractions times its density
+weight (P = w x+, Q = w x-: the map is linear, so it applies unchanged to them
+and the sums A, B the strain needs are plain sums), with the map's affine part
+times the weight tabulated per node and grid point (`core_consts`): a pass is
+eight loads, four multiply-adds, two adds and two stores per node. A code between two grid points takes the blend of the two passes'
 results by its fraction of the cell, so once the search has bracketed the
 target between two grid points the code inside the cell costs no further pass.
 
@@ -18,6 +21,7 @@ generated C is checked against it, and it is checked against the HEM reference.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -30,7 +34,7 @@ from .science.control import LawParams
 from .science.convergence import first_meeting, test_excitation
 from .science.inverse import InverseResult
 from .science.model import (HemModel, PhaseFractions, implicit_euler_map, map_power, perturbed_densities,
-                    plant_model, prepared_state, prepared_states, strain_coefficients, strain_from_fractions,
+                    plant_model, prepared_state, prepared_states, strain_coefficients,
                     transition_rates)
 from .science.quadrature import EI_limit, Nodes, composite_gauss_legendre, lognormal_mixture, normal_mixture
 
@@ -54,13 +58,21 @@ def ei_grid(cfg: Config, factor: int = 1, pitched: bool = False) -> tuple[int, i
     return stride, J
 
 
-def map_pitch(cfg: Config, stride: int) -> int:
+def map_pitch(cfg: Config, stride: int | None = None) -> int:
     """Codes between two tabulated effective fields: the largest power of two dividing the E_I stride
-    whose grid is at least as fine as firmware.map_spacing (1: a map for every code)."""
+    whose grid is at least as fine as firmware.map_spacing (1: a map for every code); stride None: the
+    map spacing's own power of two, whatever the stride."""
     pitch = 1
-    while stride % (2 * pitch) == 0 and 2 * pitch * dac_step(cfg) <= cfg.firmware.map_spacing * (1 + 1e-12):
+    while ((stride is None or stride % (2 * pitch) == 0)
+           and 2 * pitch * dac_step(cfg) <= cfg.firmware.map_spacing * (1 + 1e-12)):
         pitch *= 2
     return pitch
+
+
+def window_grid_points(cfg: Config, pitch: int) -> int:
+    """firmware.search_window in grid points of maps `pitch` codes apart: W map spacings, so that the
+    slew limit is the config's whatever the E_I stride leaves of the spacing."""
+    return cfg.firmware.search_window * (map_pitch(cfg) // pitch)
 
 
 def core_nodes(cfg: Config, n_Fc: int, ei_factor: int = 1, pitched: bool = False) -> tuple[Nodes, np.ndarray]:
@@ -112,13 +124,38 @@ class CoreTables:
     tolerance: float
     safe_code: int
     start_code: int = 0           # warm start of the first update
-    window: int = 0               # firmware.search_window: grid points the search may move (0: the range)
+    window: int = 0               # grid points the search may move (0: the range): window_grid_points
     forward_error: float = math.nan   # measured against the plant (choose_core_tables)
     study: list = field(default_factory=list)
 
     @property
     def n_nodes(self) -> int:
         return self.n_Fc * self.n_EI
+
+    @property
+    def core_maps(self) -> np.ndarray:
+        """(n_Fc, n_grid, 4): the linear part M11 M12 M21 M22 of every map row, shared by the E_I nodes
+        (hemsmc_maps)."""
+        return self.maps[..., :4]
+
+    @functools.cached_property
+    def node_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each node's Fc index and its map row at grid point 0 (its E_I offset in map rows)."""
+        return (np.repeat(np.arange(self.n_Fc), self.n_EI),
+                np.tile((self.ei_offsets - self.ei_offsets[0]) // self.pitch, self.n_Fc))
+
+    @functools.cached_property
+    def core_consts(self) -> np.ndarray:
+        """(n_cells + 1, n_nodes, 2): node n's density weight times the affine part (c1, c2) of its map
+        at grid point k of the search range (hemsmc_consts): the map of the weighted fractions."""
+        fc, row = self.node_rows
+        k = np.arange(self.n_cells + 1)[:, None]
+        return self.weight[None, :, None] * self.maps[fc[None, :], k + row[None, :], 4:6]
+
+    @property
+    def core_init(self) -> tuple[np.ndarray, np.ndarray]:
+        """The core's initial state: the poled phase fractions times the density weights."""
+        return self.weight * self.init_plus, self.weight * self.init_minus
 
     @property
     def n_grid(self) -> int:
@@ -141,13 +178,15 @@ class CoreTables:
     def update_instructions(self) -> int:
         """Worst-case instructions of one update of the float core on a Cortex-M4F (arm-none-eabi-gcc
         -O2, Thumb-2 and FPv4-SP, as the boards build it): max_trials period passes of M4_PASS_NODE a
-        node, M4_PASS_ROW an Fc row and M4_PASS_CALL a call (counted from grid_pass's loops), the blend
-        of the two bracket states (M4_BLEND_REAL a real), and the rest (law, search bookkeeping, the
-        in-cell bisection of M4_BISECT_STEP a halving) as measured on QEMU's -icount. Within 2 % of
-        hil --qemu's update_instructions_max where the bound is reached (tests/test_hil.py)."""
+        node, M4_PASS_ROW an Fc row and M4_PASS_CALL a pass (counted from grid_pass's code and the
+        search's step), the blend of the two bracket states (M4_BLEND_REAL a real, M4_BLEND_ROW a row),
+        and the rest (law, search bookkeeping, the in-cell bisection of M4_BISECT_STEP a halving) as
+        measured on QEMU's -icount. Within 2 % of hil --qemu's update_instructions_max where the bound
+        is reached (tests/test_hil.py)."""
         passes = self.max_trials * (M4_PASS_NODE * self.n_nodes + M4_PASS_ROW * self.n_Fc + M4_PASS_CALL)
+        blend = 2 * (M4_BLEND_REAL * self.n_nodes + M4_BLEND_ROW * self.n_Fc)
         bits = max(0, (self.pitch - 1).bit_length())
-        return passes + M4_BLEND_REAL * 2 * self.n_nodes + M4_FIXED + M4_BISECT_STEP * bits
+        return passes + blend + M4_FIXED + M4_BISECT_STEP * bits
 
     def field_of(self, code):
         return self.field_min + code * self.step
@@ -158,7 +197,7 @@ class CoreTables:
         return self.field_of(np.arange(self.code_top + 1))
 
     def flash_bytes(self, real_size: int) -> int:
-        reals = self.maps.size + self.weight.size + self.init_plus.size * 2
+        reals = self.core_maps.size + (self.n_cells + 1) * self.n_nodes * 2 + self.init_plus.size * 2
         return reals * real_size + self.ei_offsets.size * 2
 
     def ram_bytes(self, real_size: int) -> int:
@@ -167,9 +206,9 @@ class CoreTables:
 
 
 # The cost model of CoreTables.update_instructions (instructions, float core on a Cortex-M4F)
-M4_PASS_NODE, M4_PASS_ROW, M4_PASS_CALL = 20, 16, 40
-M4_BLEND_REAL = 7
-M4_FIXED, M4_BISECT_STEP = 470, 30
+M4_PASS_NODE, M4_PASS_ROW, M4_PASS_CALL = 16, 8, 80
+M4_BLEND_REAL, M4_BLEND_ROW = 5, 5
+M4_FIXED, M4_BISECT_STEP = 320, 40
 
 
 def safe_code(cfg: Config) -> int:
@@ -202,7 +241,7 @@ def build_core_tables(cfg: Config, n_Fc: int, ei_factor: int = 1, init: PhaseFra
                    code_top=2 ** cfg.dac.bits - 1, code_lo=code_lo, code_hi=code_hi,
                    strain=strain_coefficients(cfg.material), law=LawParams.from_config(cfg),
                    tolerance=cfg.inverse.tolerance, safe_code=safe_code(cfg), start_code=code_lo,
-                   window=cfg.firmware.search_window)
+                   window=window_grid_points(cfg, pitch))
     # the first update starts where the poled model meets the reference's initial strain: found over
     # the whole search range (a search window about code_lo would stop it within W grid points of it)
     twin = TableModel(dataclasses.replace(t, window=0))
@@ -278,20 +317,23 @@ def _eps(k: dict, A: float, B: float, E: float) -> float:
 
 
 class TableModel:
-    """numpy twin of the C core's inverse model (a PeriodModel) and of its search (solve)."""
+    """numpy twin of the C core's inverse model (a PeriodModel) and of its search (solve). Its states
+    are the core's: phase fractions times the density weights (`fractions` undoes it)."""
 
     def __init__(self, t: CoreTables):
         self.t = t
         self.start_code = t.start_code          # where the first search starts (HEMSMC_START_CODE)
-        self.fc_index = np.repeat(np.arange(t.n_Fc), t.n_EI)
-        self.row = np.tile((t.ei_offsets - t.ei_offsets[0]) // t.pitch, t.n_Fc)
+        self.fc_index, self.row = t.node_rows
+        self.consts = t.core_consts
 
     # --- one period pass at grid point k (code code_lo + k * pitch) --------------------------
     def pass_at(self, state: PhaseFractions, k: int) -> tuple[PhaseFractions, float, float]:
-        m = self.t.maps[self.fc_index, k + self.row]
-        xp, xm = state.x_plus, state.x_minus
-        y = PhaseFractions(m[:, 0] * xp + (m[:, 1] * xm + m[:, 4]), m[:, 2] * xp + (m[:, 3] * xm + m[:, 5]))
-        return y, float(np.dot(self.t.weight, y.x_plus)), float(np.dot(self.t.weight, y.x_minus))
+        """The weighted fractions one period on at grid point k and their sums A, B (summed in node
+        order, as the C core adds them)."""
+        m, c = self.t.maps[self.fc_index, k + self.row], self.consts[k]
+        P, Q = state.x_plus, state.x_minus
+        y = PhaseFractions(m[:, 0] * P + (m[:, 1] * Q + c[:, 0]), m[:, 2] * P + (m[:, 3] * Q + c[:, 1]))
+        return y, float(np.cumsum(y.x_plus)[-1]), float(np.cumsum(y.x_minus)[-1])
 
     def cell(self, code: int) -> tuple[int, int]:
         return divmod(int(code) - self.t.code_lo, self.t.pitch)
@@ -316,10 +358,15 @@ class TableModel:
         return self.advance_eps(state, code)[0]
 
     def strain(self, state: PhaseFractions, E: float) -> float:
-        return strain_from_fractions(self.t.strain, self.t.weight, state, E)
+        return _eps(self.t.strain, float(np.cumsum(state.x_plus)[-1]), float(np.cumsum(state.x_minus)[-1]), E)
 
     def initial_state(self) -> PhaseFractions:
-        return PhaseFractions(self.t.init_plus.copy(), self.t.init_minus.copy())
+        """The weighted poled state (CoreTables.core_init); `fractions` gives the phase fractions."""
+        return PhaseFractions(*self.t.core_init)
+
+    def fractions(self, state: PhaseFractions) -> PhaseFractions:
+        """The phase fractions of a state of this model (its weighted fractions over the weights)."""
+        return PhaseFractions(state.x_plus / self.t.weight, state.x_minus / self.t.weight)
 
     # --- the search ------------------------------------------------------------------------
     def solve(self, state: PhaseFractions, target: float, start: int):

@@ -45,7 +45,10 @@ class VPlantTables:
     eps0: float                   # eps(0) = eps_d(0)
 
     def flash_bytes(self, real_size: int) -> int:
-        return self.core.flash_bytes(real_size) + self.sums.size * real_size
+        """Its whole maps, weights, initial state and E_I offsets (hemsmc_vplant.c) and the sums."""
+        c = self.core
+        reals = c.maps.size + c.weight.size + 2 * c.init_plus.size + self.sums.size
+        return reals * real_size + c.ei_offsets.size * 2
 
 
 def _plant_cfg(cfg: Config) -> Config:

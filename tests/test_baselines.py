@@ -20,7 +20,10 @@ BASELINES = ("pi", "feedforward", "pi_feedforward")
 def test_c_matches_its_numpy_twin_code_for_code(tmp_path, law):
     """Random measurements, committed or not: the same code, demand and error in the double C as
     in the twin (uncommitted updates must change nothing the next update reads)."""
-    cfg = load(CASE1, "firmware.real=double", f"controller.law={law}", "dac.bits=12", *GAINS)
+    # the whole search range: random demands jump across it (the bounded search is tied to its twin in
+    # tests/test_codegen.py)
+    cfg = load(CASE1, "firmware.real=double", f"controller.law={law}", "dac.bits=12", "firmware.search_window=0",
+               *GAINS)
     exe = compile_driver(cfg, tmp_path)
     twin = ReferenceController(cfg, TableModel(choose_core_tables(cfg)))
     rng = np.random.default_rng(11)

@@ -58,7 +58,7 @@ def test_generated_tree_builds_warning_free_and_fits_with_tables_in_flash_or_ram
     ram_elf = tmp_path / "fw" / "build" / "hemsmc.elf"
     nm = subprocess.run(["arm-none-eabi-nm", str(ram_elf)], capture_output=True, text=True, check=True).stdout
     where = {line.split()[2]: int(line.split()[0], 16) for line in nm.splitlines() if len(line.split()) == 3}
-    assert all(0x20000000 <= where[t] < 0x20000000 + SRAM for t in ("hemsmc_maps", "hemsmc_weight"))
+    assert all(0x20000000 <= where[t] < 0x20000000 + SRAM for t in ("hemsmc_maps", "hemsmc_consts"))
     answers = []
     for elf in (flash_elf, ram_elf):
         with qemu.launch(elf, target="stm32f405") as q:

@@ -68,8 +68,8 @@ def test_literals_are_lossless(real):
     gen = render.generate(cfg, plant=False)
     t = gen.tables
     text = gen.files["hemsmc_tables.h"]
-    for name, values in (("hemsmc_maps", t.maps), ("hemsmc_weight", t.weight),
-                         ("hemsmc_init_plus", t.init_plus)):
+    for name, values in (("hemsmc_maps", t.core_maps), ("hemsmc_consts", t.core_consts),
+                         ("hemsmc_init_plus", t.core_init[0])):
         lits = _array_literals(text, name)
         values = np.asarray(values).ravel()
         assert len(lits) == values.size
@@ -80,8 +80,10 @@ def test_literals_are_lossless(real):
         else:
             parsed = np.array([float(lit) for lit in lits])
             assert np.array_equal(parsed.view(np.uint64), values.view(np.uint64))
-    # weights far below 1e-7 survive (a %f format would zero them)
-    assert t.weight.min() < 1e-8 and all(float(x.rstrip("f")) > 0 for x in _array_literals(text, "hemsmc_weight"))
+    # weighted fractions far below 1e-7 survive (a %f format would zero them)
+    init = t.core_init[0]
+    assert 0 < init[init > 0].min() < 1e-8
+    assert all(float(x.rstrip("f")) > 0 for x, v in zip(_array_literals(text, "hemsmc_init_plus"), init) if v > 0)
 
 
 def test_c_float_literals_parse_as_c():
@@ -104,13 +106,13 @@ def test_tables_match_the_hem_model():
     nodes, _ = core_nodes(cfg, 8)
     hem = HemPeriod(HemModel(cfg.material, nodes), cfg)
     s1, s2 = model.initial_state(), hem.initial_state()
-    np.testing.assert_array_equal(s1.x_plus, s2.x_plus)
+    np.testing.assert_allclose(model.fractions(s1).x_plus, s2.x_plus, rtol=1e-15, atol=0)
     for code in (t.code_lo, 148, 200, t.code_hi):
         s1, s2 = model.advance(s1, code), hem.advance(s2, code)
-        np.testing.assert_allclose(s1.x_plus, s2.x_plus, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(model.fractions(s1).x_plus, s2.x_plus, rtol=0, atol=1e-14)
         assert model.strain(s1, t.field_of(code)) == pytest.approx(hem.strain(s2, t.field_of(code)), rel=1e-12)
-    lo, hi, mid = model.advance(s1, 200), model.advance(s1, 204), model.advance(s1, 201)
-    np.testing.assert_allclose(mid.x_plus, lo.x_plus + 0.25 * (hi.x_plus - lo.x_plus), rtol=0, atol=1e-15)
+    lo, hi, mid = (model.fractions(model.advance(s1, c)) for c in (200, 204, 201))
+    np.testing.assert_allclose(mid.x_plus, lo.x_plus + 0.25 * (hi.x_plus - lo.x_plus), rtol=0, atol=1e-14)
     exact = hem.advance(s2, 201)
     assert np.max(np.abs(mid.x_plus - exact.x_plus)) < 0.05
 
@@ -224,15 +226,20 @@ def test_double_inverse_picks_the_same_code(tmp_path, law, bits, window):
 
 
 def test_a_search_window_bounds_the_move_and_the_passes():
-    """firmware.search_window = W: from every start cell, for targets across and beyond the range, the
-    twin's search keeps the code nearest the target among the codes within W grid points of the grid
-    point nearest the start, in at most max_trials passes, the exact worst case (1: 2 passes, 2: 3, 4: 5; the whole range:
-    2 log2(cells) + 3)."""
+    """firmware.search_window = W map spacings: W grid points where the maps are map_spacing apart, more
+    where the E_I stride makes them finer (here 4 codes apart against a spacing of 8: 2 W). From every
+    start cell, for targets across and beyond the range, the twin's search keeps the code nearest the
+    target among the codes within that many grid points of the grid point nearest the start, in at
+    most max_trials passes, the exact worst case (1 grid point: 2 passes, 2: 3, 4: 5; the whole
+    range: 2 log2(cells) + 3)."""
     from hemsmc.codegen.tables import search_window_bound
     assert [search_window_bound(32, w) for w in (1, 2, 3, 4, 8)] == [2, 3, 4, 5, 7]
-    cfg = load(CASE1, "firmware.n_Fc=4")
-    for window in (1, 2, 5):
-        t = choose_core_tables(load(CASE1, "firmware.n_Fc=4", f"firmware.search_window={window}"))
+    cfg = load(CASE1, "firmware.n_Fc=4", "firmware.search_window=0")
+    for W in (1, 2, 5):
+        t = choose_core_tables(load(CASE1, "firmware.n_Fc=4", "firmware.map_spacing=125000",
+                                    f"firmware.search_window={W}"))
+        assert t.pitch * t.step == 62500.0 and t.window == 2 * W       # maps every 4 codes, a spacing of 8
+        window = t.window
         twin = TableModel(t)
         state = twin.initial_state()
         codes = np.arange(t.code_lo, t.code_hi + 1)
@@ -258,7 +265,7 @@ def test_a_search_window_bounds_the_move_and_the_passes():
 def test_search_finds_the_nearest_code_within_its_bound():
     """From every start cell, for targets across and beyond the range: the code the twin's search
     keeps is the nearest of all codes of the range, in at most max_trials passes."""
-    cfg = load(CASE1, "firmware.n_Fc=4")
+    cfg = load(CASE1, "firmware.n_Fc=4", "firmware.search_window=0")
     t = choose_core_tables(cfg)
     twin = TableModel(t)
     state = twin.initial_state()

@@ -22,8 +22,8 @@
 #include "hemsmc_tables.h"
 
 hemsmc_real hemsmc_maps[HEMSMC_MAPS_SIZE];
+hemsmc_real hemsmc_consts[HEMSMC_CONSTS_SIZE];
 int16_t hemsmc_ei_offset[HEMSMC_N_EI];
-hemsmc_real hemsmc_weight[HEMSMC_N_NODES];
 hemsmc_real hemsmc_init_plus[HEMSMC_N_NODES];
 hemsmc_real hemsmc_init_minus[HEMSMC_N_NODES];
 uint16_t hemsmc_start_code;
@@ -46,8 +46,8 @@ static int load_tables(const char *path)
     int ok;
     if (!f)
         return 0;
-    ok = take(hemsmc_maps, sizeof hemsmc_maps, f) && take(hemsmc_ei_offset, sizeof hemsmc_ei_offset, f) &&
-         take(hemsmc_weight, sizeof hemsmc_weight, f) && take(hemsmc_init_plus, sizeof hemsmc_init_plus, f) &&
+    ok = take(hemsmc_maps, sizeof hemsmc_maps, f) && take(hemsmc_consts, sizeof hemsmc_consts, f) &&
+         take(hemsmc_ei_offset, sizeof hemsmc_ei_offset, f) && take(hemsmc_init_plus, sizeof hemsmc_init_plus, f) &&
          take(hemsmc_init_minus, sizeof hemsmc_init_minus, f) &&
          take(&hemsmc_start_code, sizeof hemsmc_start_code, f) && take(&HEMSMC_LAMBDA, sizeof HEMSMC_LAMBDA, f) &&
          take(&HEMSMC_ETA, sizeof HEMSMC_ETA, f) && take(&HEMSMC_E_MAX, sizeof HEMSMC_E_MAX, f) &&
