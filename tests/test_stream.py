@@ -377,10 +377,11 @@ def test_a_wave_table_the_target_cannot_hold_or_loop_is_refused_before_any_outpu
 
 
 def test_qemu_runs_the_fast_config_in_real_time_with_nothing_lost(build_cache, tmp_path):
-    """fast12_case1 (m = 12 at 10 kHz), the reference generated on the target, 5,000 periods: no
-    overrun, no underrun, no row or period lost. A period of a 168 MHz M4 (REALTIME_SHIFT) does not hold
-    the core's proved worst case and the virtual actuator, which shares the emulated CPU: the run takes
-    the next faster virtual clock (2 ns an instruction, 50,000 a period), and says so."""
+    """fast12_case1 (m = 12 at 10 kHz, the search within one map spacing), the reference generated on
+    the target, 5,000 periods: no overrun, no underrun, no row or period lost. A period of a 168 MHz
+    M4 (REALTIME_SHIFT) does not hold the core's proved worst case and the virtual actuator, which
+    shares the emulated CPU: the run takes the next faster virtual clock (4 ns an instruction, 25,000 a
+    period; the whole range's 13-pass bound would take 2 ns), and says so."""
     _tools("qemu")
     from hemsmc.host.link import qemu
     cfg = load(ROOT / "configs" / "fast12_case1.toml", "realtime.decimation=10")
@@ -388,9 +389,10 @@ def test_qemu_runs_the_fast_config_in_real_time_with_nothing_lost(build_cache, t
     assert m["periods"] == 5000 and m["ended_by"] == "done" and m["late_ticks"] == 0
     assert m["overruns"] == 0 and m["reference_underruns"] == 0 and m["telemetry_lost"] == 0
     assert m["lost_rows"] == [] and m["lost_periods"] == [] and m["rows_logged"] == 500
-    assert m["icount_shift"] == 1 < qemu.REALTIME_SHIFT and m["period_instructions"] == 50_000
-    assert m["update_instructions_max"] + m["plant_instructions_max"] < 50_000
-    assert qemu.realtime_shift(1e-3, 40_098, 136) == qemu.REALTIME_SHIFT     # a 1 kHz run keeps the M4's clock
+    assert m["icount_shift"] == 2 == qemu.REALTIME_SHIFT - 1 and m["period_instructions"] == 25_000
+    assert m["update_instructions_max"] + m["plant_instructions_max"] < 25_000
+    assert qemu.realtime_shift(1e-4, 32_160, 136) == 1                       # the whole range's bound
+    assert qemu.realtime_shift(1e-3, 32_160, 136) == qemu.REALTIME_SHIFT     # a 1 kHz run keeps the M4's clock
 
 
 def test_the_link_budget_names_the_reference_step_a_port_needs():
