@@ -162,11 +162,14 @@ def target_sine(cfg: Config):
 
 
 def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
-             example: bool = False, vplant: bool = False, plant_cfg: Config | None = None) -> Generated:
+             example: bool = False, vplant: bool = False, plant_cfg: Config | None = None,
+             tables_loaded: bool = False) -> Generated:
     """All generated files for cfg (the core and the real-time constants; with `plant`, the host plant
     and closed loop; with `example`, hemsmc_example.c; with `vplant`, the MCU's virtual actuator,
     codegen/vplant.py). `plant_cfg`: the config of the plant and the virtual actuator when it is not
-    cfg (Config.with_plant: the plant config's material, densities, actuator, ...); the core is cfg's."""
+    cfg (Config.with_plant: the plant config's material, densities, actuator, ...); the core is cfg's.
+    `tables_loaded`: for the host batch build, which loads the core's arrays from tables_blob: its
+    hemsmc_tables.h declares them only (the literals are most of a sweep sample's rendering)."""
     real = cfg.firmware.real
     size = real_size(cfg)
     t = tables if tables is not None else choose_core_tables(cfg)
@@ -176,7 +179,8 @@ def generate(cfg: Config, plant: bool = True, tables: CoreTables | None = None,
                dac_codes=cfg.dac_codes, dac_mapping=cfg.dac.mapping, t=t, real=real, real_size=size,
                control_period=cfg.simulation.control_period,
                control_period_ns=int(round(cfg.simulation.h * cfg.simulation.control_period * 1e9)),
-               safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=target_sine(cfg))
+               safe_timeout_us=int(round(cfg.link.safe_timeout * 1e6)), reference=target_sine(cfg),
+               tables_loaded=tables_loaded)
     names = CORE_FILES + REALTIME_FILES + (PLANT_FILES if plant else ()) + ((EXAMPLE_FILE,) if example else ())
     ctx["rt"] = realtime_context(cfg)
     if plant:

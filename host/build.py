@@ -139,7 +139,7 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read, when
     # it can hold its tables (stream --qemu refuses a config it cannot: vplant.require_fits)
     gen = render.generate(cfg, plant=(target in HOST_TARGETS), vplant=_virtual(cfg, target, plant),
-                          tables=tables, plant_cfg=plant)
+                          tables=tables, plant_cfg=plant, tables_loaded=(target == "sim"))
     tmp = directory.with_name(directory.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     render.write(gen, tmp / "gen")
