@@ -125,3 +125,10 @@ def test_configs_that_differ_in_the_tables_share_one_core_and_each_runs_its_own(
         assert proc.returncode == 2 and b"not this build's" in proc.stderr, name
     proc = subprocess.run([str(b.binary)], input=b"", capture_output=True)
     assert proc.returncode == 2 and b"no file named" in proc.stderr
+    # its tables header declares what it loads and carries none of the arrays' literals; compiled as a
+    # firmware core's (without HEMSMC_TABLES_LOADED) it stops with an error, not empty tables
+    header = (b.directory / "gen" / "hemsmc_tables.h").read_text()
+    assert "extern hemsmc_real hemsmc_consts[" in header and "hemsmc_maps[HEMSMC_MAPS_SIZE] = {" not in header
+    proc = subprocess.run(["cc", "-std=c99", "-fsyntax-only", "-Igen", "gen/hemsmc_core.c"], cwd=b.directory,
+                          capture_output=True, text=True)
+    assert proc.returncode != 0 and "define HEMSMC_TABLES_LOADED" in proc.stderr
