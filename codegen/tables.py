@@ -11,9 +11,10 @@ c + offset_j. The core keeps each node's phase fractions times its density
 weight (P = w x+, Q = w x-: the map is linear, so it applies unchanged to them
 and the sums A, B the strain needs are plain sums), with the map's affine part
 times the weight tabulated per node and grid point (`core_consts`): a pass is
-eight loads, four multiply-adds, two adds and two stores per node. A code between two grid points takes the blend of the two passes'
-results by its fraction of the cell, so once the search has bracketed the
-target between two grid points the code inside the cell costs no further pass.
+eight loads, four multiply-adds, two adds and two stores per node. A code
+between two grid points takes the blend of the two passes' results by its
+fraction of the cell, so once the search has bracketed the target between two
+grid points the code inside the cell costs no further pass.
 
 :class:`TableModel` is the numpy twin of the C core (model and search); the
 generated C is checked against it, and it is checked against the HEM reference.
