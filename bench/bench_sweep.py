@@ -1,14 +1,15 @@
 """What a sweep sample costs, and a sweep on a LocalCluster of 1 and of 2 workers.
 
     python3 bench/bench_sweep.py [--samples 16] [--config configs/sampled_case1.toml]
-                                 [--spec configs/sweep_case1_densities.toml] [--warm 5]
+                                 [--spec configs/sweep_case1_densities.toml] [--warm 20]
                                  [--sweep 40] [--against DIR/results.csv] [--keep DIR]
 
 1. Cost of one sample of the spec, in this process: core tables (codegen.tables), render +
    compile (host/build.py), run (the native batch process). First a cold sample (empty build
-   cache, no plant kept: what a sample would cost without reuse), then warm ones (the plant's
-   template values kept in the process, the plant and firmware objects in the cache: only the
-   core is compiled): their mean and median, --warm of them.
+   cache, no plant kept: what a sample would cost without reuse), then --warm warm ones (the
+   plant's template values kept in the process, the objects in the cache): their mean and median,
+   and apart those that compiled nothing and those whose study chose a node layout no sample
+   before had (its core, plant and batch objects compiled anew).
 2. The first --samples samples of the spec on a LocalCluster of 1 worker, then of 2 (each a fresh
    cluster, its start included; the object cache warm for both): wall time, ratio, and every row
    of the two runs equal (the swept values and metrics).
@@ -67,9 +68,21 @@ def _values(row: dict) -> dict:
 
 
 def cost(base_raw, spec, index, cache):
+    """The sample's results row, and whether it compiled (an object the cache did not have: its study
+    chose a node layout no sample before it had)."""
+    objects = Path(cache) / "obj"
+    before = set(objects.glob("*.o"))
     r = run_sample(base_raw, spec, index, str(cache))
     assert r["status"] == "ok", r["error"]
+    r["compiled"] = bool(set(objects.glob("*.o")) - before)
     return r
+
+
+def print_costs(label: str, rows: list) -> None:
+    for name, of in (("mean", statistics.mean), ("median", statistics.median)):
+        m = {c: of([w[c] for w in rows]) for c in (*COST_COLUMNS, "wall_s")}
+        head = f"  {label} ({name} of {len(rows)})"
+        print(f"{head:<42}{m['tables_s']:6.3f} | {m['build_s']:6.3f} | {m['run_s']:6.3f} | {m['wall_s']:6.3f}")
 
 
 def main() -> None:
@@ -77,7 +90,7 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "sampled_case1.toml"))
     ap.add_argument("--spec", default=str(ROOT / "configs" / "sweep_case1_densities.toml"))
     ap.add_argument("--samples", type=int, default=16, help="samples of the 1 vs 2 worker comparison")
-    ap.add_argument("--warm", type=int, default=5, help="warm samples timed in this process")
+    ap.add_argument("--warm", type=int, default=20, help="warm samples timed in this process")
     ap.add_argument("--sweep", type=int, default=40, help="samples of the 2-worker sweep (0: none)")
     ap.add_argument("--against", help="results.csv whose rows the 2-worker sweep must equal")
     ap.add_argument("--keep", help="directory to keep the 2-worker sweep's results.csv in")
@@ -87,16 +100,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "cache"
         os.environ["HEMSMC_CACHE"] = str(cache)
-        print("cost of one sample (s): tables | render + compile | run | whole")
+        print(f"{'cost of one sample (s):':<42}tables | render + compile | run | whole")
         render._plant_contexts.clear()
         r = cost(base_raw, spec, 1000, cache)
-        print(f"  cold (nothing reused)    {r['tables_s']:6.3f} | {r['build_s']:6.3f} | {r['run_s']:6.3f} | "
+        print(f"{'  cold (nothing reused)':<42}{r['tables_s']:6.3f} | {r['build_s']:6.3f} | {r['run_s']:6.3f} | "
               f"{r['wall_s']:6.3f}")
         warm = [cost(base_raw, spec, 1001 + i, cache) for i in range(args.warm)]
-        for name, of in (("mean", statistics.mean), ("median", statistics.median)):
-            m = {c: of([w[c] for w in warm]) for c in (*COST_COLUMNS, "wall_s")}
-            print(f"  warm ({name} of {args.warm}){' ' * (14 - len(name) - len(str(args.warm)))}"
-                  f"{m['tables_s']:6.3f} | {m['build_s']:6.3f} | {m['run_s']:6.3f} | {m['wall_s']:6.3f}")
+        print_costs("warm", warm)
+        for label, part in (("warm, nothing compiled", [w for w in warm if not w["compiled"]]),
+                            ("warm, a new node layout", [w for w in warm if w["compiled"]])):
+            if part:
+                print_costs(label, part)
         print(f"  control: a CPU-bound loop in 2 processes vs 1: {control_ratio():.2f}x")
         spec_path = Path(tmp) / "spec.toml"
         shutil.copy(args.spec, spec_path)

@@ -7,15 +7,18 @@ firmware/boards/host/sim_batch.c), ``mps2-an386`` (arm-none-eabi-gcc, a Cortex-M
 and ``stm32f405`` (arm-none-eabi-gcc, an image for the STM32F405, which QEMU runs as
 netduinoplus2). The cache key covers the config hash, the real type, the target, the compiler, every
 template, the generator's Python modules and every firmware source, so a change to any of them (a
-change in how the tables are computed too) rebuilds. Host objects are cached apart, by their
-preprocessed text and flags: configs that differ only in the core (a sweep over the inverse model)
-recompile the core and reuse the plant and firmware objects.
+change in how the tables are computed too) rebuilds. Host objects are cached apart, by the compiler,
+their flags and the comment-free text of their source and the headers it can include: configs that
+differ only in the core (a sweep over the inverse model) recompile the core and reuse the plant and
+firmware objects, and the batch build (tables loaded at start, no config hash compiled in) reuses
+the core too where only its tables differ.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -188,18 +191,44 @@ def _compile_host(cfg: Config, cc: str, directory: Path, target: str, objects: P
 
 
 def _object(cc: str, flags: list[str], source: Path, directory: Path, objects: Path) -> Path:
-    """One translation unit compiled, or the cached object of the same preprocessed text and flags."""
-    pre = subprocess.run([cc, *flags, "-E", "-P", str(source)], cwd=directory, capture_output=True)
-    if pre.returncode != 0:
-        raise BuildError(f"compile failed ({cc} -E {source.name}):\n{pre.stderr.decode(errors='replace')}")
-    key = hashlib.sha256("|".join([cc, *flags]).encode() + b"\0" + pre.stdout).hexdigest()[:24]
-    obj = objects / f"{source.stem}-{key}.o"
+    """One translation unit compiled, or the cached object of the same code: keyed by the compiler, the
+    flags and the text of the source and of every header it can include (its own directory's and those
+    of the -I flags), their comments emptied (what is generated from a config's numbers and names but
+    not compiled, as a sweep's samples differ in; the preprocessor would see the same)."""
+    h = hashlib.sha256("|".join([cc, _compiler_identity(cc), *flags]).encode())
+    dirs = [source.parent] + [directory / f[2:] for f in flags if f.startswith("-I")]
+    for path in [source, *sorted({p for d in dirs for p in Path(d).glob("*.h")})]:
+        h.update(b"\0" + str(path.name).encode() + b"\0" + _code_text(path.read_text()).encode())
+    obj = objects / f"{source.stem}-{h.hexdigest()[:24]}.o"
     if not obj.exists():
         objects.mkdir(parents=True, exist_ok=True)
         tmp = obj.with_name(obj.name + f".tmp{os.getpid()}")
         _run([cc, *flags, "-c", str(source), "-o", str(tmp)], directory)
         os.replace(tmp, obj)
     return obj
+
+
+# a C string or character literal (kept as it is), or a comment (emptied: one space, or its newlines)
+_C_LITERAL_OR_COMMENT = re.compile(r'"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'|/\*.*?\*/|//[^\n]*', re.S)
+
+
+def _code_text(text: str) -> str:
+    """C text with every comment replaced by a space, or by its newlines (so that __LINE__ stays)."""
+    def empty(m: re.Match) -> str:
+        s = m.group(0)
+        return s if s[0] in "\"'" else ("\n" * s.count("\n") or " ")
+    return _C_LITERAL_OR_COMMENT.sub(empty, text)
+
+
+_COMPILERS: dict = {}
+
+
+def _compiler_identity(cc: str) -> str:
+    """`cc --version`, once a process: a compiler (and its headers) updated in place keys new objects."""
+    if cc not in _COMPILERS:
+        proc = subprocess.run([cc, "--version"], capture_output=True, text=True)
+        _COMPILERS[cc] = proc.stdout
+    return _COMPILERS[cc]
 
 
 def board_make_vars(cfg: Config, profile) -> list[str]:

@@ -164,7 +164,7 @@ def test_native_virtual_plant_is_the_lockstep_plant(build_cache, tmp_path):
         warnings.warn(f"the host stalled the native build at period {upto}: compared up to it")
     k = np.arange(1, upto)                 # lockstep row k N - 1 is the plant at t = k T
     np.testing.assert_array_equal(rt["dac_code"][k], lock["dac_code"][k * N])
-    assert np.max(np.abs(rt["eps"][k] - lock["eps"][k * N - 1])) < 1e-9
+    assert np.all(np.abs(rt["eps"][k] - lock["eps"][k * N - 1]) < 1e-9)    # none when it stalled at once
 
 
 # A period shorter than every update: on QEMU in virtual time, 20 us = 2,500 instructions against
