@@ -148,17 +148,18 @@ def test_native_virtual_plant_is_the_lockstep_plant(build_cache, tmp_path):
     cfg = load(SAMPLED1, *VARIANT)
     m = _stream("native-pty", cfg, tmp_path / "rt", build_cache)
     assert m["ended_by"] == "done" and m["periods"] == 500
-    assert m["overruns"] == 0 and m["reference_underruns"] == 0 and m["telemetry_lost"] == 0
     run_to_dir(cfg, NativeEngine(build_cache), tmp_path / "lock", "sampled", figures=False)
     rt, lock = read_log(tmp_path / "rt" / "log.csv"), read_log(tmp_path / "lock" / "log.csv")
     N = cfg.simulation.control_period
     # up to the first period the host stalled the process in (none on a quiet host): a period merged
-    # into the next (no row for it) or a tick that came over a period late (its row flagged overrun)
+    # into the next or a telemetry row lost (no row for it), a tick that came over a period late or an
+    # update the host preempted past the next tick (its row flagged overrun), a reference sample the
+    # host's writer did not deliver in time (flagged underrun)
     from hemsmc.host.link import wire
     tel = np.genfromtxt(tmp_path / "rt" / "telemetry.csv", delimiter=",", names=True)
     stalled = np.flatnonzero(np.diff(tel["period"]) != 1)
-    overrun = next(bit for _, name, bit, _ in wire.RT_FLAGS if name == "overrun")
-    late = np.flatnonzero(tel["flags"].astype(int) & overrun)
+    flagged = sum(bit for _, name, bit, _ in wire.RT_FLAGS if name in ("overrun", "underrun"))
+    late = np.flatnonzero(tel["flags"].astype(int) & flagged)
     upto = min([500] + [int(tel["period"][i]) + 1 for i in stalled[:1]] + [int(tel["period"][i]) for i in late[:1]])
     if upto < 500:                         # what the host's scheduler changes is reported, not asserted
         warnings.warn(f"the host stalled the native build at period {upto}: compared up to it")

@@ -176,6 +176,7 @@ static int control_timer_made;
 static hemsmc_plant va;
 static double va_eps, va_eps_mat;
 static uint32_t va_ticks_max;
+static int va_ticked;              /* a tick since the reset: the firmware's period 0 has begun */
 
 void hemsmc_va_reset(void)
 {
@@ -190,6 +191,7 @@ void hemsmc_va_reset(void)
     va_eps = va.eps;
     va_eps_mat = 0.0;
     va_ticks_max = 0;
+    va_ticked = 0;
 }
 
 hemsmc_real hemsmc_va_eps_mat(void)
@@ -217,7 +219,8 @@ static void va_step(int periods)
 
 /* The tick first (its timing is the timer's), then the plant over the period that begins, at the
  * code just written; expirations that merged while the process was not running are periods the
- * plant spent at the old code, stepped before the tick. */
+ * plant spent at the old code, stepped before the tick. The first tick of a run is the firmware's
+ * period 0 however late it came (realtime.c starts its grid there): nothing merged before it. */
 static void on_control_timer(int sig)
 {
     const int saved = errno;
@@ -225,8 +228,9 @@ static void on_control_timer(int sig)
 #ifdef HEMSMC_VIRTUAL_ACTUATOR
     {
         const int merged = timer_getoverrun(control_timer);
-        if (merged > 0)
+        if (merged > 0 && va_ticked)
             va_step(merged);
+        va_ticked = 1;
     }
 #endif
     hemsmc_control_tick();
