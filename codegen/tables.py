@@ -317,6 +317,11 @@ def _eps(k: dict, A: float, B: float, E: float) -> float:
     return k["K0"] + k["KA"] * A + k["KB"] * B + E * (k["D0"] + k["DA"] * A + k["DB"] * B)
 
 
+def _node_sums(state: PhaseFractions) -> tuple[float, float]:
+    """A, B of a weighted state: its sums, added in node order as the C core adds them."""
+    return float(np.cumsum(state.x_plus)[-1]), float(np.cumsum(state.x_minus)[-1])
+
+
 class TableModel:
     """numpy twin of the C core's inverse model (a PeriodModel) and of its search (solve). Its states
     are the core's: phase fractions times the density weights (`fractions` undoes it)."""
@@ -331,10 +336,10 @@ class TableModel:
     def pass_at(self, state: PhaseFractions, k: int) -> tuple[PhaseFractions, float, float]:
         """The weighted fractions one period on at grid point k and their sums A, B (summed in node
         order, as the C core adds them)."""
-        m, c = self.t.maps[self.fc_index, k + self.row], self.consts[k]
+        m, c = self.t.core_maps[self.fc_index, k + self.row], self.consts[k]
         P, Q = state.x_plus, state.x_minus
         y = PhaseFractions(m[:, 0] * P + (m[:, 1] * Q + c[:, 0]), m[:, 2] * P + (m[:, 3] * Q + c[:, 1]))
-        return y, float(np.cumsum(y.x_plus)[-1]), float(np.cumsum(y.x_minus)[-1])
+        return (y, *_node_sums(y))
 
     def cell(self, code: int) -> tuple[int, int]:
         return divmod(int(code) - self.t.code_lo, self.t.pitch)
@@ -359,7 +364,7 @@ class TableModel:
         return self.advance_eps(state, code)[0]
 
     def strain(self, state: PhaseFractions, E: float) -> float:
-        return _eps(self.t.strain, float(np.cumsum(state.x_plus)[-1]), float(np.cumsum(state.x_minus)[-1]), E)
+        return _eps(self.t.strain, *_node_sums(state), E)
 
     def initial_state(self) -> PhaseFractions:
         """The weighted poled state (CoreTables.core_init); `fractions` gives the phase fractions."""

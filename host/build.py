@@ -15,6 +15,7 @@ the core too where only its tables differ.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -220,15 +221,10 @@ def _code_text(text: str) -> str:
     return _C_LITERAL_OR_COMMENT.sub(empty, text)
 
 
-_COMPILERS: dict = {}
-
-
+@functools.cache
 def _compiler_identity(cc: str) -> str:
     """`cc --version`, once a process: a compiler (and its headers) updated in place keys new objects."""
-    if cc not in _COMPILERS:
-        proc = subprocess.run([cc, "--version"], capture_output=True, text=True)
-        _COMPILERS[cc] = proc.stdout
-    return _COMPILERS[cc]
+    return subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
 
 
 def board_make_vars(cfg: Config, profile) -> list[str]:
