@@ -238,6 +238,34 @@ def test_ctrl_c_on_a_local_cluster_is_one_line_with_the_rows_kept(tmp_path):
                     f"resumes with the {40 - kept} missing")
 
 
+def test_only_a_closing_worker_s_failed_heartbeat_is_dropped_from_the_log():
+    """The race behind a Ctrl-C's stray traceback: a worker closing sends its last heartbeat to a
+    scheduler that already dropped it. That record goes; the same failure on a running worker, and
+    any other record of a closing one, stay."""
+    import logging
+    from types import SimpleNamespace
+    from distributed.core import Status
+    from hemsmc.host.sweep.workers import _ShutdownHeartbeat
+
+    def record(msg):
+        return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, msg, None, None)
+    heartbeat = "Failed to communicate with scheduler during heartbeat."
+    worker = SimpleNamespace(status=Status.running)
+    kept = _ShutdownHeartbeat(worker)
+    assert kept.filter(record(heartbeat))
+    worker.status = Status.closing
+    assert not kept.filter(record(heartbeat))
+    assert kept.filter(record("Unexpected exception during heartbeat. Closing worker."))
+    from hemsmc.host.sweep.run import _client     # and the sweep's own workers have it
+    client, cluster, _ = _client(None, 1)
+    try:
+        filters = client.run(lambda: [type(f).__name__ for f in logging.getLogger("distributed.worker").filters])
+    finally:
+        client.close()
+        cluster.close()
+    assert list(filters.values()) == [["_ShutdownHeartbeat"]]
+
+
 def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
     out = tmp_path / "out"
     sweep = subprocess.Popen(sweep_cmd(write_spec(tmp_path, 3), out, "--scheduler", cluster["address"]),

@@ -159,6 +159,8 @@ def _client(scheduler: str | None, workers: int | None):
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
                                dashboard_address=dashboard, silence_logs=40)
         client = Client(cluster)
+    from .workers import QuietShutdown
+    client.register_plugin(QuietShutdown())
     return client, cluster, client.dashboard_link if dashboard else "not served (pip install bokeh)"
 
 
