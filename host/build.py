@@ -159,9 +159,25 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    shutil.rmtree(directory, ignore_errors=True)
-    tmp.rename(directory)
-    return Build(target, directory, binary, gen.report)
+    return _publish(tmp, Build(target, directory, binary, gen.report), report_path)
+
+
+def _publish(tmp: Path, fresh: Build, report_path: Path) -> Build:
+    """Move a finished build from `tmp` to its place in the cache. Another process (a parallel run
+    on the same cache) may have put the same build there meanwhile: that one is kept, since it may
+    be running, and this one dropped; an incomplete one (a crash) is replaced."""
+    def complete() -> bool:
+        return fresh.binary.exists() and report_path.exists()
+    if not complete():
+        shutil.rmtree(fresh.directory, ignore_errors=True)
+        try:
+            tmp.rename(fresh.directory)
+            return fresh
+        except OSError:         # one appeared between the check and the rename
+            if not complete():
+                raise
+    shutil.rmtree(tmp, ignore_errors=True)
+    return Build(fresh.target, fresh.directory, fresh.binary, json.loads(report_path.read_text()))
 
 
 def _run(cmd: list[str], cwd: Path) -> None:
