@@ -91,9 +91,15 @@ def _check_paper_run(m, expected_max_rel_err=None):
     assert m["overruns"] == 0 and m["reference_underruns"] == 0
     assert m["telemetry_lost"] == 0 and m["lost_rows"] == [] and m["lost_periods"] == []
     assert m["safe_at_end"] is True
-    # a clean link: nothing repeated, nothing sent again, no fault report
-    assert m["duplicate_rows"] == 0 and m["samples_resent"] == 0 and m["link"]["retries"] == 0
-    assert "faults" not in m["link"]
+    # a clean link: nothing repeated or corrupted, every sample there before its period, no fault
+    # report. The host's own clock decides when it asks again (link.timeout) or sends a sample again
+    # that a row showed missing (resend_after): a host that was late itself (QEMU's input not delivered
+    # for 50 ms) does so on a clean link too, harmlessly; that is warned, not failed
+    assert m["duplicate_rows"] == 0 and m["link"]["crc_errors"] == 0 and m["link"]["bytes_discarded"] == 0
+    assert m["late_samples"] == 0 and "faults" not in m["link"]
+    if m["samples_resent"] or m["link"]["retries"]:
+        warnings.warn(f"the host was late on a clean link: {m['samples_resent']} samples sent again, "
+                      f"{m['link']['retries']} requests asked again")
     # periods without a tick are only those of host stalls (native build), never of the controller
     assert m["rows_logged"] + m["skipped_periods"] == 500 and (m["skipped_periods"] == 0) == (m["late_ticks"] == 0)
     if expected_max_rel_err is not None:
