@@ -17,6 +17,8 @@ from fwlink import RawTarget, error_of, update_body
 from helpers import ROOT, load
 from tools import require_tool
 
+pytestmark = pytest.mark.alone      # real-time runs (conftest.py)
+
 SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
 SAFE_S = 0.1                  # link.safe_timeout of these tests
 MARGIN_S = 0.25               # scheduling slack allowed on top of it

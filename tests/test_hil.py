@@ -99,6 +99,7 @@ def test_hello_refuses_firmware_of_another_config(cache):
         assert RemoteController(link, load(SAMPLED1), "x").hello.real_size == 4
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("target", ["native-pty", "qemu"])
 def test_firmware_drives_the_safe_code_on_silence(target, cache):
     require_tool("cc")

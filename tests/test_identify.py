@@ -122,6 +122,7 @@ def test_an_unknown_mechanism_is_one_line_and_nothing_is_written(tmp_path, capsy
     assert not out.exists()
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("mode", ["native-pty", "qemu"])
 def test_the_target_plays_the_excitation_open_loop(mode, build_cache, tmp_path):
     """Every period the nearest code of the table's field; on QEMU (virtual clock, no stalls) the
@@ -164,6 +165,7 @@ def test_the_target_plays_the_excitation_open_loop(mode, build_cache, tmp_path):
         assert np.max(np.abs(log["eps"][:upto] - np.array(sim))) <= half_count * 1.01
 
 
+@pytest.mark.alone
 def test_the_target_refuses_an_excitation_beyond_its_limits(build_cache, tmp_path):
     """A field beyond the inverse's search range, or a step faster than realtime.field_rate_max: RT_ACK
     LIMIT, nothing run (the host's own check bypassed: the table is sent as it is)."""
@@ -185,6 +187,7 @@ def test_the_target_refuses_an_excitation_beyond_its_limits(build_cache, tmp_pat
         plan(load(SAMPLED12, "realtime.field_rate_max=1e7"), Excitation())
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("mode", ["qemu", "native-pty"])
 def test_identify_gives_the_plant_back(mode, build_cache, tmp_path, monkeypatch):
     """The plant is the start config's own: the fit must give its values back. Exactly on QEMU, whose
@@ -211,6 +214,7 @@ def test_identify_gives_the_plant_back(mode, build_cache, tmp_path, monkeypatch)
     assert {"fitted.toml", "fit_report.json", "identify.json"} <= {p.name for p in (tmp_path / "id").iterdir()}
 
 
+@pytest.mark.alone
 def test_link_loss_during_an_excitation_keeps_the_loops_and_fits_nothing(build_cache, tmp_path, monkeypatch):
     """The link dies for 2 s after ~100 rows; under link_loss = "safe" the target ends the run within
     link.safe_timeout (its safe code). Whether the host then gets the end report (the excitation

@@ -24,6 +24,7 @@ def _names(d):
     return sorted(p.name for p in d.iterdir())
 
 
+@pytest.mark.alone
 def test_hil_into_a_stream_run_is_refused_and_force_removes_only_the_stream_files(capsys, tmp_path, build_cache,
                                                                                   monkeypatch):
     require_tool("cc")

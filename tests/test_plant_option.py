@@ -118,6 +118,7 @@ def test_the_virtual_actuator_is_the_plants():
     assert wrong["eps"] > 10 * err["eps"]
 
 
+@pytest.mark.alone
 def test_qemu_virtual_actuator_is_the_plants_in_a_real_time_run(build_cache, tmp_path):
     """stream --qemu --plant: the M4's virtual actuator, replayed in numpy (the plant config's tables)
     with the codes the firmware wrote, gives the strains it reported; the model's would not."""

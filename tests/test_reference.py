@@ -247,6 +247,7 @@ def test_a_file_reference_runs_through_a_hil_session(tmp_path, build_cache):
     np.testing.assert_array_equal([r["eps_ref"] for r in hil], [r["eps_ref"] for r in twin])
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("mode", ["native-pty", "qemu"])
 def test_a_file_reference_plays_from_the_wave_table_on_the_target(tmp_path, build_cache, mode):
     """stream --reference target with a CSV made outside the tool: the target plays one period of it
@@ -273,6 +274,7 @@ def test_a_file_reference_plays_from_the_wave_table_on_the_target(tmp_path, buil
     assert np.unique(np.round(log["eps_ref"], 12)).size > 10          # the scan, not a constant
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("mode", ["native-pty", "qemu"])
 @pytest.mark.parametrize("kind", [
     ("reference.kind=triangle", "reference.rounding=0.1"),

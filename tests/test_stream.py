@@ -20,6 +20,8 @@ from hemsmc.host.run import run_to_dir
 from hemsmc.host.stream.run import StreamUsageError, run_stream
 from hemsmc.host.link.transport import FaultyPort
 from helpers import ROOT, load, stderr_on_a_terminal
+
+pytestmark = pytest.mark.alone      # real-time runs (conftest.py)
 from tools import require_tool
 
 SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from hemsmc.host.link import protocol as P
 from hemsmc.host.link.faults import FaultInjection, parse_faults
@@ -13,6 +14,8 @@ from hemsmc.host.stream.run import lost_periods, run_stream
 from hemsmc.host.link.transport import FaultyPort
 from helpers import ROOT, load
 from tools import require_tool
+
+pytestmark = pytest.mark.alone      # real-time runs (conftest.py)
 
 SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
 
