@@ -135,6 +135,7 @@ def _make(tree, *args, env=None, **kw):
     return subprocess.run(["make", "-C", str(tree), *args], capture_output=True, text=True, env=env, **kw)
 
 
+@pytest.mark.alone      # its link counts are the host's timeouts (link.timeout)
 def test_every_recipe_of_the_generated_makefile_runs(tmp_path):
     require_tool("arm-none-eabi-gcc")
     require_tool("qemu-system-arm")

@@ -27,6 +27,7 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("cache")
 
 
+@pytest.mark.alone      # its link counts are the host's timeouts (link.timeout)
 def test_faults_from_the_command_line_leave_the_log_unchanged(cache, tmp_path):
     require_tool("cc")
     cfg = load(SAMPLED1)
