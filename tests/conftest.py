@@ -7,7 +7,6 @@ not meant to be imported.
 import fcntl
 import os
 import sys
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,18 +29,17 @@ def pytest_runtest_protocol(item, nextitem):
     waits for the others' tests to end and holds off new ones (their module fixtures included, set up
     and torn down within a test's protocol). A real-time run on the host build that shares two cores
     with another worker's build or QEMU is stalled for tens of periods, and the tests assert less of it."""
-    with _turn(item.get_closest_marker("alone") is not None):
+    with _turn(item.config, item.get_closest_marker("alone") is not None):
         yield
 
 
 @contextmanager
-def _turn(alone: bool):
-    run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if not run_id:                          # one process: nothing runs beside a test
+def _turn(config, alone: bool):
+    if not os.environ.get("PYTEST_XDIST_WORKER"):     # one process: nothing runs beside a test
         yield
         return
-    base = Path(tempfile.gettempdir()) / f"hemsmc-tests-{run_id}"
-    base.mkdir(exist_ok=True)
+    # the workers' temporary directories share a parent (pytest-of-USER/pytest-N), pytest's to clean
+    base = Path(config.option.basetemp).parent
     # a gate in front of the turn: a test waiting to be alone stops new shared turns at the gate
     # (flock alone would let them pass a waiting exclusive one for ever)
     with open(base / "gate", "a") as gate, open(base / "turn", "a") as turn:
