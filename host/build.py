@@ -138,7 +138,7 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     directory = Path(cache or cache_root()) / f"{target}-{key}"
     binary = directory / BINARIES[target]
     report_path = directory / "gen" / "hemsmc_report.json"
-    if binary.exists() and report_path.exists():
+    if _complete(binary, report_path):
         return Build(target, directory, binary, json.loads(report_path.read_text()))
     # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read, when
     # it can hold its tables (stream --qemu refuses a config it cannot: vplant.require_fits)
@@ -166,18 +166,21 @@ def _publish(tmp: Path, fresh: Build, report_path: Path) -> Build:
     """Move a finished build from `tmp` to its place in the cache. Another process (a parallel run
     on the same cache) may have put the same build there meanwhile: that one is kept, since it may
     be running, and this one dropped; an incomplete one (a crash) is replaced."""
-    def complete() -> bool:
-        return fresh.binary.exists() and report_path.exists()
-    if not complete():
+    if not _complete(fresh.binary, report_path):
         shutil.rmtree(fresh.directory, ignore_errors=True)
         try:
             tmp.rename(fresh.directory)
             return fresh
         except OSError:         # one appeared between the check and the rename
-            if not complete():
+            if not _complete(fresh.binary, report_path):
                 raise
     shutil.rmtree(tmp, ignore_errors=True)
     return Build(fresh.target, fresh.directory, fresh.binary, json.loads(report_path.read_text()))
+
+
+def _complete(binary: Path, report_path: Path) -> bool:
+    """A build directory that holds its binary and its report (written last) is whole."""
+    return binary.exists() and report_path.exists()
 
 
 def _run(cmd: list[str], cwd: Path) -> None:

@@ -132,3 +132,26 @@ def test_configs_that_differ_in_the_tables_share_one_core_and_each_runs_its_own(
     proc = subprocess.run(["cc", "-std=c99", "-fsyntax-only", "-Igen", "gen/hemsmc_core.c"], cwd=b.directory,
                           capture_output=True, text=True)
     assert proc.returncode != 0 and "define HEMSMC_TABLES_LOADED" in proc.stderr
+
+
+def test_a_build_another_process_put_in_the_cache_meanwhile_is_kept(tmp_path):
+    """Two runs on one cache building the same config: the second to finish keeps the first's
+    directory (it may be running) and drops its own; a directory left without its report (a crash)
+    is replaced."""
+    import json
+    from hemsmc.host.build import Build, _publish
+
+    def tree(path, who):
+        (path / "gen").mkdir(parents=True)
+        (path / "hemsmc_host").write_text(who)
+        (path / "gen" / "hemsmc_report.json").write_text(json.dumps({"who": who}))
+    place, tmp = tmp_path / "host-key", tmp_path / "host-key.tmp1"
+    report = place / "gen" / "hemsmc_report.json"
+    tree(place, "theirs")
+    tree(tmp, "mine")
+    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}), report)
+    assert b.report == {"who": "theirs"} and (place / "hemsmc_host").read_text() == "theirs" and not tmp.exists()
+    report.unlink()
+    tree(tmp, "mine")
+    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}), report)
+    assert b.report == {"who": "mine"} and (place / "hemsmc_host").read_text() == "mine" and not tmp.exists()
