@@ -137,9 +137,9 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     key = hashlib.sha256(f"{cfg.hash()}{plant_key}|{target}|{cc}|{extra}|{_sources_digest()}".encode()).hexdigest()[:20]
     directory = Path(cache or cache_root()) / f"{target}-{key}"
     binary = directory / BINARIES[target]
-    report_path = directory / "gen" / "hemsmc_report.json"
-    if _complete(binary, report_path):
-        return Build(target, directory, binary, json.loads(report_path.read_text()))
+    cached = _cached(target, directory, binary)
+    if cached is not None:
+        return cached
     # the QEMU image carries the virtual actuator (codegen/vplant.py) that serves its strain read, when
     # it can hold its tables (stream --qemu refuses a config it cannot: vplant.require_fits)
     gen = render.generate(cfg, plant=(target in HOST_TARGETS), vplant=_virtual(cfg, target, plant),
@@ -159,28 +159,33 @@ def build(cfg: Config, target: str = "host", cache: Path | None = None, tables=N
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return _publish(tmp, Build(target, directory, binary, gen.report), report_path)
+    return _publish(tmp, Build(target, directory, binary, gen.report))
 
 
-def _publish(tmp: Path, fresh: Build, report_path: Path) -> Build:
+def _cached(target: str, directory: Path, binary: Path) -> Build | None:
+    """The build in `directory` if it is whole: its binary and its report (written last)."""
+    report = directory / "gen" / "hemsmc_report.json"
+    if binary.exists() and report.exists():
+        return Build(target, directory, binary, json.loads(report.read_text()))
+    return None
+
+
+def _publish(tmp: Path, fresh: Build) -> Build:
     """Move a finished build from `tmp` to its place in the cache. Another process (a parallel run
     on the same cache) may have put the same build there meanwhile: that one is kept, since it may
     be running, and this one dropped; an incomplete one (a crash) is replaced."""
-    if not _complete(fresh.binary, report_path):
+    kept = _cached(fresh.target, fresh.directory, fresh.binary)
+    if kept is None:
         shutil.rmtree(fresh.directory, ignore_errors=True)
         try:
             tmp.rename(fresh.directory)
             return fresh
         except OSError:         # one appeared between the check and the rename
-            if not _complete(fresh.binary, report_path):
+            kept = _cached(fresh.target, fresh.directory, fresh.binary)
+            if kept is None:
                 raise
     shutil.rmtree(tmp, ignore_errors=True)
-    return Build(fresh.target, fresh.directory, fresh.binary, json.loads(report_path.read_text()))
-
-
-def _complete(binary: Path, report_path: Path) -> bool:
-    """A build directory that holds its binary and its report (written last) is whole."""
-    return binary.exists() and report_path.exists()
+    return kept
 
 
 def _run(cmd: list[str], cwd: Path) -> None:

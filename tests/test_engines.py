@@ -146,12 +146,11 @@ def test_a_build_another_process_put_in_the_cache_meanwhile_is_kept(tmp_path):
         (path / "hemsmc_host").write_text(who)
         (path / "gen" / "hemsmc_report.json").write_text(json.dumps({"who": who}))
     place, tmp = tmp_path / "host-key", tmp_path / "host-key.tmp1"
-    report = place / "gen" / "hemsmc_report.json"
     tree(place, "theirs")
     tree(tmp, "mine")
-    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}), report)
+    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}))
     assert b.report == {"who": "theirs"} and (place / "hemsmc_host").read_text() == "theirs" and not tmp.exists()
-    report.unlink()
+    (place / "gen" / "hemsmc_report.json").unlink()
     tree(tmp, "mine")
-    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}), report)
+    b = _publish(tmp, Build("host", place, place / "hemsmc_host", {"who": "mine"}))
     assert b.report == {"who": "mine"} and (place / "hemsmc_host").read_text() == "mine" and not tmp.exists()

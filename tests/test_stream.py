@@ -20,9 +20,9 @@ from hemsmc.host.run import run_to_dir
 from hemsmc.host.stream.run import StreamUsageError, run_stream
 from hemsmc.host.link.transport import FaultyPort
 from helpers import ROOT, load, stderr_on_a_terminal
+from tools import require_tool
 
 pytestmark = pytest.mark.alone      # real-time runs (conftest.py)
-from tools import require_tool
 
 SAMPLED1 = ROOT / "configs" / "sampled_case1.toml"
 # a variant: a 24-bit sensor (quantisation 6e-11, far below anything the loop resolves), and a run
