@@ -111,11 +111,19 @@ class Dac:
     mapping 'reference': step = (field_max - field_min) / 2^bits, the converter's full scale is its
     reference, never reached (top code = field_max - step; a bipolar range has code 2^(bits-1) at
     the mid field exactly). 'endpoints': step = (field_max - field_min) / (2^bits - 1), the output
-    stage trimmed so that the top code gives field_max."""
+    stage trimmed so that the top code gives field_max.
+
+    The output between two updates: shape 'hold' keeps the update's code for the whole control
+    period (a zero-order hold, the default); 'ramp' walks the converter `substeps` times a period
+    from the code it holds to the update's code, linear in the field, each substep rounded to a code
+    (codegen/science/output.py), the update's code reached at the period's last substep. substeps
+    must divide simulation.control_period (the plant steps the field at every substep)."""
     bits: int = _num(1, 16, integer=True)
     field_min: float = _num(-1e8, 1e8, unit="V/m")    # beyond the breakdown field of any PZT
     field_max: float = _num(-1e8, 1e8, unit="V/m")
     mapping: str = _choice("reference", "endpoints")
+    shape: str = _choice("hold", "ramp", default="hold")
+    substeps: int = _num(1, 1000, integer=True, unit="per control period", default=1)
 
 
 @dataclass(frozen=True)
@@ -499,6 +507,14 @@ def _cross_checks(cfg: Config) -> None:
     if sim.steps % sim.control_period:
         raise ConfigError(f"simulation.steps = {sim.steps}: must be a multiple of simulation.control_period "
                           f"({sim.control_period})")
+    if sim.control_period % dac.substeps:
+        raise ConfigError(f"dac.substeps = {dac.substeps}: must divide simulation.control_period "
+                          f"({sim.control_period}): the plant steps the field at every substep")
+    if dac.shape == "ramp" and (cfg.controller.law == "paper" or sim.scheme == "paper"):
+        key = "controller.law" if cfg.controller.law == "paper" else "simulation.scheme"
+        raise ConfigError(f"{key} = \"paper\": the paper's law (21) and its implicit scheme assume the field held "
+                          f"over the period; dac.shape = \"ramp\" runs the sampled scheme with the discrete law "
+                          f"or a baseline")
     _reference_checks(cfg)
     _physical_cross_checks(cfg)
     _realtime_checks(cfg)

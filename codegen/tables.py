@@ -508,6 +508,8 @@ def tables_key(cfg: Config) -> str:
     d = to_dict(cfg)
     part = {k: d[k] for k in TABLE_SECTIONS}
     part["firmware"].pop("vplant_accuracy", None)        # the virtual actuator's (codegen/vplant.py)
+    for key in ("shape", "substeps"):                    # the output between updates: the law's (LawParams)
+        part["dac"].pop(key, None)
     part.update(h=cfg.simulation.h, control_period=cfg.simulation.control_period, safe_field=cfg.link.safe_field,
                 eps_d0=reference_offset(cfg))
     return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()

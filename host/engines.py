@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hemsmc.codegen.config import Config, ConfigError
+from hemsmc.codegen.config import Config, ConfigError, dac_field
+from hemsmc.codegen.science.output import period_codes, ramps, step_codes
 from hemsmc.codegen.science.plant import PlantConstants
 from hemsmc.codegen.science.control import ReferenceController
 from hemsmc.codegen.science.simulate import (LOG_COLUMNS, Plant, RunStats, paper_refused, reference_strain,
@@ -181,14 +182,17 @@ class NativeEngine:
 
     def execute(self, cfg: Config, scheme: str, on_row, progress=None) -> RunStats:
         stats, h, n = RunStats(), cfg.simulation.h, cfg.simulation.control_period
-        k = 0
+        k, last = 0, None
         for rec in self.periods(cfg, scheme):
             _account(stats, rec, cfg)
             for code, field, u, s, eps, eps_mat in zip(*(rec[c].tolist() for c in
                                                          ("code", "field", "u", "s", "eps", "eps_mat"))):
+                codes = period_codes(cfg, last, code)
+                last = code
                 for i in range(n):
                     t = (k + i + 1) * h
-                    on_row(dict(t=t, eps_ref=reference_strain(cfg, t)[0], eps=eps[i], E=field, dac_code=code,
+                    E = float(dac_field(cfg, codes[i])) if ramps(cfg) else field
+                    on_row(dict(t=t, eps_ref=reference_strain(cfg, t)[0], eps=eps[i], E=E, dac_code=codes[i],
                                 u=u, inv_err=eps_mat[i] - u, s=s))
                 k += n
             if progress:
@@ -199,13 +203,19 @@ class NativeEngine:
         """The run's log rows as they arrive, in blocks: dicts of LOG_COLUMNS, numpy arrays (the
         control columns E, dac_code, u, s Held once per period); `stats` counts the periods."""
         h, n = cfg.simulation.h, cfg.simulation.control_period
-        k = 0
+        k, last = 0, None
         for rec in self.periods(cfg, scheme):
             _account(stats, rec, cfg)
             t = np.arange(k + 1, k + rec.size * n + 1) * h
             k += rec.size * n
-            yield dict(t=t, eps_ref=reference_strains(cfg, t), eps=rec["eps"].ravel(), E=Held(rec["field"], n),
-                       dac_code=Held(rec["code"], n), u=Held(rec["u"], n),
+            if ramps(cfg):                  # the codes the plant stepped through (output.period_codes)
+                code = step_codes(cfg, rec["code"], last)
+                E, code = dac_field(cfg, code.astype(float)), code
+            else:
+                E, code = Held(rec["field"], n), Held(rec["code"], n)
+            last = int(rec["code"][-1]) if rec.size else last
+            yield dict(t=t, eps_ref=reference_strains(cfg, t), eps=rec["eps"].ravel(), E=E,
+                       dac_code=code, u=Held(rec["u"], n),
                        inv_err=(rec["eps_mat"] - rec["u"][:, None]).ravel(), s=Held(rec["s"], n))
 
     def execute_blocks(self, cfg: Config, scheme: str, on_block, progress=None) -> RunStats:

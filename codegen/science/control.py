@@ -14,6 +14,18 @@ Two laws share the surface s = lam * int(e2) + e2 (paper 13-15):
   inversion error observed over the last period (disturbance estimation in the
   manner of Su, Drakunov and Ozguner, 2000).
 
+With a ramped output (dac.shape = "ramp", n substeps; codegen/science/output.py) eps_mat walks from
+the last period's demand u_prev to the new u in n steps, so over a period
+eps_{k+1} = phi eps_k + (g - g_r) u_prev + g_r u (+ g e), g_r = sum_j g_j j / n the ramp's share
+of the gain (g_j = phi_s^(n-j) (1 - phi_s)(-b/a), phi_s = exp(a T / n)): every law then targets the
+reference the strain meets when the ramp ends, and the discrete law and the feedforward invert this
+model instead. The aim is `lead` = T (1 - 1/(2n)) + 1/|a| ahead of the update: a staircase whose
+substeps hold the value of their ends leads the line through them by half a substep, and the stack
+follows eps_mat through its pole a, a lag of 1/|a| on a ramp; the reference there is extrapolated
+from its value and rate at t_k and its curvature over the last period,
+eps_d + L rate + L^2/(2T) (rate - rate_prev) (`ramp_target`).
+With the held output both reduce to the hold's model; the hold's operations are kept as they are.
+
 u is a desired eps_mat, handed to the inverse.
 """
 from __future__ import annotations
@@ -59,6 +71,7 @@ class LawParams:
     d_plus: float = 1.0    # |d+| of the material: the poled slope d eps_mat / dE  [m/V]
     v_lo: float = 0.0      # the PI's output range (strain of eps): anti-windup
     v_hi: float = 0.0
+    ramp: int = 0          # substeps of a ramped output (dac.shape = "ramp"); 0: the output is held
 
     @classmethod
     def from_config(cls, cfg: Config) -> "LawParams":
@@ -71,9 +84,11 @@ class LawParams:
         else:                           # a correction of the feedforward by at most the range's strain
             v_hi = static * d_plus * (hi - lo)
             v_lo = -v_hi
+        from .output import ramps
         return cls(c.law, c.lam, c.eta, c.e_max, cfg.a, cfg.b,
                    cfg.simulation.h * cfg.simulation.control_period, c.disturbance_gain,
-                   c.kp, c.ki, c.kd, c.derivative_filter, d_plus, v_lo, v_hi)
+                   c.kp, c.ki, c.kd, c.derivative_filter, d_plus, v_lo, v_hi,
+                   cfg.dac.substeps if ramps(cfg) else 0)
 
     @property
     def ki_t(self) -> float:
@@ -109,6 +124,28 @@ class LawParams:
         """Strain per unit eps_mat after one held period, (1 - phi)(-b/a)."""
         return (1.0 - self.phi) * (-self.b / self.a)
 
+    @property
+    def lead(self) -> float:
+        """How far ahead of the update the law aims: the middle of the period (held); with a ramp the
+        middle of its last substep and the stack's lag 1/|a| beyond it  [s]."""
+        return self.period * (1.0 - 0.5 / self.ramp) - 1.0 / self.a if self.ramp else 0.5 * self.period
+
+    @property
+    def half_lead_sq(self) -> float:
+        """L^2 / (2 T): the ramp's extrapolation per unit change of the reference's rate over a period."""
+        return 0.5 * self.lead * self.lead / self.period
+
+    @property
+    def ramp_gain(self) -> float:
+        """g_r: the strain after one period per unit of the ramp's end, sum_j g_j j / n (the rest of
+        `gain` is the start's); `gain` when the output is held."""
+        if not self.ramp:
+            return self.gain
+        n = self.ramp
+        phi_s = math.exp(self.a * self.period / n)
+        g_s = (1.0 - phi_s) * (-self.b / self.a)
+        return sum(phi_s ** (n - j) * g_s * j / n for j in range(1, n + 1))
+
 
 @dataclass(frozen=True)
 class LawState:
@@ -117,6 +154,8 @@ class LawState:
     eps_prev: float = 0.0
     u_prev: float = 0.0
     target_prev: float = 0.0    # mid-period reference aimed at by the previous update
+    u_from: float = 0.0         # ramp: the demand the last period's ramp started from
+    rate_prev: float = 0.0      # ramp: the reference's rate at the last update
     disturbance: float = 0.0    # low-passed inversion error estimate (strain)
     e_prev: float = 0.0         # PI(D): the previous tracking error, its filtered derivative, the output
     d_prev: float = 0.0
@@ -125,6 +164,13 @@ class LawState:
 
 def sign(x: float) -> float:
     return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+def ramp_target(p: LawParams, st: LawState, m: Measurement) -> float:
+    """The reference `lead` ahead of the update, from its value, rate and the rate's change over the
+    last period (none at the first update), as the C core computes it."""
+    curvature = m.eps_ref_dot - st.rate_prev if st.started else 0.0
+    return m.eps_ref + p.lead * m.eps_ref_dot + p.half_lead_sq * curvature
 
 
 def law_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, float, LawState]:
@@ -141,29 +187,38 @@ def law_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, float
     phi, g = p.phi, p.gain
     disturbance = st.disturbance
     if st.started:
-        observed = (m.eps - phi * st.eps_prev) / g - st.u_prev
+        if p.ramp:
+            observed = (m.eps - phi * st.eps_prev - (g - p.ramp_gain) * st.u_from - p.ramp_gain * st.u_prev) / g
+        else:
+            observed = (m.eps - phi * st.eps_prev) / g - st.u_prev
         disturbance += p.disturbance_gain * (observed - disturbance)
         e2 = m.eps - st.target_prev
     else:
         e2 = m.eps - m.eps_ref
     integral = st.integral + p.period * e2
     s = p.lam * integral + e2
-    target = m.eps_ref + 0.5 * p.period * m.eps_ref_dot
+    target = ramp_target(p, st, m) if p.ramp else m.eps_ref + 0.5 * p.period * m.eps_ref_dot
     e2_next = -p.lam * integral / (1.0 + p.lam * p.period)
-    u = (target + e2_next - phi * m.eps) / g - disturbance
-    return u, s, LawState(integral, True, m.eps, u, target, disturbance)
+    if p.ramp and st.started:           # the period ramps from u_prev (the first one is held)
+        u = (target + e2_next - phi * m.eps - (g - p.ramp_gain) * st.u_prev - g * disturbance) / p.ramp_gain
+    else:
+        u = (target + e2_next - phi * m.eps) / g - disturbance
+    return u, s, LawState(integral, True, m.eps, u, target, st.u_prev if st.started else u, m.eps_ref_dot,
+                          disturbance)
 
 
 def baseline_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, float, LawState]:
     """The baselines, in the operation order of the C core: (u, s = the tracking error, next state).
 
     feedforward: the actuator's exact discrete inverse towards the mid-period reference from where the
-    last demand left it, u = (target - phi target_prev) / g, no measurement. PI(D), velocity form:
+    last demand left it, u = (target - phi target_prev) / g, no measurement (ramp: towards the end of
+    the ramp, u = (target - phi target_prev - (g - g_r) u_prev) / g_r, u_prev the last demand, and the
+    PI's error against that target). PI(D), velocity form:
     dv = kp (e - e_prev) + ki T e + (d - d_prev), d the derivative kd s / (Tf s + 1) by backward Euler,
     v clamped to [v_lo, v_hi] (anti-windup); law pi asks eps_mat = v (-a/b), pi_feedforward the
     feedforward plus that."""
-    e = m.eps_ref - m.eps
-    target = m.eps_ref + 0.5 * p.period * m.eps_ref_dot
+    target = ramp_target(p, st, m) if p.ramp else m.eps_ref + 0.5 * p.period * m.eps_ref_dot
+    e = target - m.eps if p.ramp else m.eps_ref - m.eps
     u, e_prev, d_prev, v = 0.0, st.e_prev, st.d_prev, st.v
     if p.law in PI_LAWS:
         if not st.started:
@@ -175,8 +230,12 @@ def baseline_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, 
         e_prev, d_prev = e, d
     if p.law in ("feedforward", "pi_feedforward"):
         before = st.target_prev if st.started else target
-        u = u + (target - p.phi * before) / p.gain
-    return u, e, replace(st, started=True, target_prev=target, e_prev=e_prev, d_prev=d_prev, v=v)
+        if p.ramp and st.started:
+            u = u + (target - p.phi * before - (p.gain - p.ramp_gain) * st.u_prev) / p.ramp_gain
+        else:
+            u = u + (target - p.phi * before) / p.gain
+    return u, e, replace(st, started=True, target_prev=target, e_prev=e_prev, d_prev=d_prev, v=v,
+                         u_prev=u if p.ramp else st.u_prev, rate_prev=m.eps_ref_dot)
 
 
 def pi_start(p: LawParams, field: float) -> float:

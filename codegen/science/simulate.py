@@ -23,6 +23,7 @@ from ..config import Config, ConfigError, dac_field, to_dict
 from .control import Measurement, Response
 from .hem180 import simulated_plant_model
 from .model import Actuator, HemModel, prepared_state
+from .output import period_codes
 from .plant import Noise, PlantConstants, amplifier_step, gained, resonance_step, sensor_step
 
 LOG_COLUMNS = ("t", "eps_ref", "eps", "E", "dac_code", "u", "inv_err", "s")
@@ -108,8 +109,12 @@ def run(cfg: Config, controller: Controller, on_row: Callable[[dict], None],
     plant = plant or Plant(cfg)
     if scheme == "paper" and plant.extra.dynamic:
         raise ConfigError(paper_refused(cfg))
+    if scheme == "paper" and cfg.dac.shape == "ramp":
+        raise ConfigError("simulation.scheme = \"paper\": the implicit scheme holds the field over the period; "
+                          "dac.shape = \"ramp\" runs the sampled scheme only (--scheme sampled)")
     stats = RunStats()
     resp: Response | None = None
+    codes: list[int] = []              # the code at each plant step of the period (output.period_codes)
     for k in range(sim.steps):
         t_next = (k + 1) * sim.h
         if k % sim.control_period == 0:
@@ -121,11 +126,13 @@ def run(cfg: Config, controller: Controller, on_row: Callable[[dict], None],
             stats.control_updates += 1
             stats.inverse_evaluations += resp.evaluations
             stats.update_cost.append(resp.cost)
+            codes = period_codes(cfg, codes[-1] if codes else None, resp.code)
         # the plant gets what the DAC makes of the code, whatever the controller reports as its field
-        E = float(dac_field(cfg, resp.code))
+        code = codes[k % sim.control_period]
+        E = float(dac_field(cfg, code))
         eps, eps_mat = plant.advance(E)
         on_row(dict(t=t_next, eps_ref=reference_strain(cfg, t_next)[0], eps=eps, E=E,
-                    dac_code=resp.code, u=resp.u, inv_err=eps_mat - resp.u, s=resp.s))
+                    dac_code=code, u=resp.u, inv_err=eps_mat - resp.u, s=resp.s))
         if progress:
             progress(k + 1, sim.steps)
     return stats
