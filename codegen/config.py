@@ -154,6 +154,11 @@ class Controller:
     ki: float = _num(0.0, 1e9, unit="1/s", default=0.0)
     kd: float = _num(0.0, 1.0, unit="s", default=0.0)
     derivative_filter: float = _num(0.0, 1.0, unit="s", default=0.0)
+    # up to two second-order notches on the measured strain, every law (codegen/science/notch.py):
+    # centre frequency (each <= 0.45 x the control rate), gain at the centre, -3 dB width
+    notch_frequency: tuple = _num(0.0, 1e9, lo_open=True, unit="Hz", listed=True, default=None)
+    notch_depth: tuple = _num(0.0, 1.0, listed=True, default=None)
+    notch_width: tuple = _num(0.0, 1e9, lo_open=True, unit="Hz", listed=True, default=None)
 
 
 @dataclass(frozen=True)
@@ -510,6 +515,7 @@ def _cross_checks(cfg: Config) -> None:
     if sim.control_period % dac.substeps:
         raise ConfigError(f"dac.substeps = {dac.substeps}: must divide simulation.control_period "
                           f"({sim.control_period}): the plant steps the field at every substep")
+    _notch_checks(cfg)
     if dac.shape == "ramp" and (cfg.controller.law == "paper" or sim.scheme == "paper"):
         key = "controller.law" if cfg.controller.law == "paper" else "simulation.scheme"
         raise ConfigError(f"{key} = \"paper\": the paper's law (21) and its implicit scheme assume the field held "
@@ -518,6 +524,41 @@ def _cross_checks(cfg: Config) -> None:
     _reference_checks(cfg)
     _physical_cross_checks(cfg)
     _realtime_checks(cfg)
+
+
+NOTCH_MAX = 2                     # notches on the measured strain
+NOTCH_NYQUIST_SHARE = 0.45        # a notch's frequency at most this share of the control rate
+
+
+def _notch_checks(cfg: Config) -> None:
+    c = cfg.controller
+    keys = ("notch_frequency", "notch_depth", "notch_width")
+    given = [k for k in keys if getattr(c, k) is not None]
+    if not given:
+        return
+    if len(given) != 3:
+        missing = next(k for k in keys if k not in given)
+        raise ConfigError(f"controller.{missing}: missing; a notch takes controller.notch_frequency, notch_depth "
+                          f"and notch_width, lists of one value a notch")
+    n = len(c.notch_frequency)
+    if n > NOTCH_MAX:
+        raise ConfigError(f"controller.notch_frequency = {list(c.notch_frequency)!r}: at most {NOTCH_MAX} notches")
+    for key in keys[1:]:
+        if len(getattr(c, key)) != n:
+            raise ConfigError(f"controller.{key} = {list(getattr(c, key))!r}: must have as many entries as "
+                              f"controller.notch_frequency ({n})")
+    rate = 1.0 / (cfg.simulation.h * cfg.simulation.control_period)
+    for f, w in zip(c.notch_frequency, c.notch_width):
+        if f > NOTCH_NYQUIST_SHARE * rate:
+            raise ConfigError(f"controller.notch_frequency = {f!r}: must be <= {NOTCH_NYQUIST_SHARE * rate:g} Hz, "
+                              f"{NOTCH_NYQUIST_SHARE} x the control rate 1 / (simulation.h * simulation.control_period)")
+        if w >= 2 * f or f + 0.5 * w >= 0.5 * rate:
+            top = min(2 * f, 2 * (0.5 * rate - f))
+            raise ConfigError(f"controller.notch_width = {w!r}: must be < {top:g} Hz, so that its edges "
+                              f"notch_frequency -+ width / 2 lie between 0 and half the control rate")
+    if c.law == "paper":
+        raise ConfigError("controller.notch_frequency: the paper's law (21) takes the measured strain as it is; "
+                          "a notch runs with the discrete law or a baseline")
 
 
 MAX_POLE = 1e12                  # 1/s: a mechanical time constant of at least 1 ps

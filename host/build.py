@@ -26,7 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hemsmc.codegen import render
-from hemsmc.codegen.config import Config, to_toml
+from hemsmc.codegen.config import Config, ConfigError, to_toml
+from hemsmc.codegen.science.output import ramps
 from hemsmc.firmware import FIRMWARE_DIR
 
 WARNINGS = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror"]
@@ -111,7 +112,13 @@ def _sources_digest() -> str:
 
 def board_profile(cfg: Config, target: str, profile=None):
     """The board profile of an stm32f405 build (the given one, else the board QEMU models), cfg
-    checked against it (ConfigError: it does not run there); None for the other targets."""
+    checked against it (ConfigError: it does not run there); None for the other targets. A ramped
+    output (dac.shape = "ramp") builds for the native batch process only: the firmware's output stage
+    writes one code a period."""
+    if ramps(cfg) and target != "sim":
+        raise ConfigError(f"dac.shape = \"ramp\": the firmware (target {target}) writes one DAC code a period; "
+                          f"a ramped output runs on the numpy and native engines (run, compare, tune, sweep); "
+                          f"allowed here: dac.shape = \"hold\"")
     if target != "stm32f405":
         return None
     from . import boards

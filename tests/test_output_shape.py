@@ -105,3 +105,50 @@ def test_a_ramped_core_builds_warning_free(tmp_path, real):
     for law in ("discrete", "pi", "feedforward", "pi_feedforward"):
         compile_driver(load(FAST12, *RAMP, f"firmware.real={real}", f"controller.law={law}", "firmware.n_Fc=8"),
                        tmp_path / law)
+
+
+NOTCH = ("controller.notch_frequency=[1500.0, 3000.0]", "controller.notch_depth=[0.05, 0.3]",
+         "controller.notch_width=[600.0, 900.0]")
+LOADED = ("plant.resonance_frequency=1500", "plant.resonance_damping=0.02", "plant.noise_sigma=2e-8",
+          "plant.noise_seed=3", "plant.sensor_bandwidth=5000")
+
+
+def test_a_notch_has_its_depth_at_its_frequency_and_passes_dc():
+    from hemsmc.codegen.science.notch import notches
+    cfg = load(FAST12, *NOTCH)
+    T = cfg.simulation.h * cfg.simulation.control_period
+    (a, b) = notches(cfg)
+    assert a.gain(1500.0, T) == pytest.approx(0.05, abs=1e-9) and b.gain(3000.0, T) == pytest.approx(0.3, abs=1e-9)
+    assert a.gain(0.0, T) == pytest.approx(1.0, abs=1e-12) and a.gain(100.0, T) == pytest.approx(1.0, abs=1e-2)
+    # the -3 dB width of the deep one, about its centre
+    assert a.gain(1500.0 - 300.0, T) == pytest.approx(2 ** -0.5, abs=0.05)
+
+
+def test_bad_notches_are_refused_in_one_line():
+    with pytest.raises(ConfigError, match=r"^controller.notch_frequency = 4600.0: must be <= 4500 Hz"):
+        load(FAST12, "controller.notch_frequency=[4600.0]", "controller.notch_depth=[0.1]", "controller.notch_width=[100.0]")
+    with pytest.raises(ConfigError, match=r"^controller.notch_width: missing"):
+        load(FAST12, "controller.notch_frequency=[1500.0]", "controller.notch_depth=[0.1]")
+    with pytest.raises(ConfigError, match=r"^controller.notch_depth = \[0.1\]: must have as many entries"):
+        load(FAST12, *NOTCH[:1], "controller.notch_depth=[0.1]", NOTCH[2])
+    with pytest.raises(ConfigError, match=r"^controller.notch_depth\[0\] = 1.5: must be >= 0 and <= 1"):
+        load(FAST12, *NOTCH[:1], "controller.notch_depth=[1.5, 0.1]", NOTCH[2])
+
+
+@pytest.mark.parametrize("law, shape", [("discrete", ()), ("pi", RAMP), ("feedforward", ()),
+                                        ("pi_feedforward", RAMP)])
+def test_every_law_filters_its_strain_natively_as_its_numpy_twin(tmp_path, law, shape):
+    """Two notches on a resonant, noisy plant: the double core and its twin code for code."""
+    require_tool("cc")
+    cfg = load(FAST12, *NOTCH, *LOADED, *shape, "firmware.real=double", f"controller.law={law}",
+               "simulation.steps=3000", "controller.ki=2000", "controller.kp=0.1")
+    native, twin = [], []
+    NativeEngine(tmp_path / "cache").execute(cfg, "sampled", native.append)
+    run(cfg, ReferenceController(cfg, TableModel(choose_core_tables(cfg))), twin.append, scheme="sampled")
+    np.testing.assert_array_equal([r["dac_code"] for r in native], [r["dac_code"] for r in twin])
+    assert max(abs(a["u"] - b["u"]) for a, b in zip(native, twin)) <= 1e-15
+    plain, bare = [], load(FAST12, *LOADED, *shape, "firmware.real=double", f"controller.law={law}",
+                           "simulation.steps=3000", "controller.ki=2000", "controller.kp=0.1")
+    run(bare, ReferenceController(bare, TableModel(choose_core_tables(bare))), plain.append, scheme="sampled")
+    # the notch changed the loop (the feedforward measures nothing: unchanged)
+    assert ([r["dac_code"] for r in plain] == [r["dac_code"] for r in twin]) == (law == "feedforward")

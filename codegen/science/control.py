@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 from ..config import Config
 from .inverse import BisectionInverse, HemPeriod, PeriodModel
 from .model import PhaseFractions, inverse_model
+from .notch import filtered
 
 
 # the laws of a baseline (a PI(D), the inverse alone, both): their gains beside the SMC's
@@ -72,6 +73,7 @@ class LawParams:
     v_lo: float = 0.0      # the PI's output range (strain of eps): anti-windup
     v_hi: float = 0.0
     ramp: int = 0          # substeps of a ramped output (dac.shape = "ramp"); 0: the output is held
+    notch: tuple = ()      # the notches on the measured strain (codegen/science/notch.py)
 
     @classmethod
     def from_config(cls, cfg: Config) -> "LawParams":
@@ -84,11 +86,12 @@ class LawParams:
         else:                           # a correction of the feedforward by at most the range's strain
             v_hi = static * d_plus * (hi - lo)
             v_lo = -v_hi
+        from .notch import notches
         from .output import ramps
         return cls(c.law, c.lam, c.eta, c.e_max, cfg.a, cfg.b,
                    cfg.simulation.h * cfg.simulation.control_period, c.disturbance_gain,
                    c.kp, c.ki, c.kd, c.derivative_filter, d_plus, v_lo, v_hi,
-                   cfg.dac.substeps if ramps(cfg) else 0)
+                   cfg.dac.substeps if ramps(cfg) else 0, notches(cfg))
 
     @property
     def ki_t(self) -> float:
@@ -160,6 +163,7 @@ class LawState:
     e_prev: float = 0.0         # PI(D): the previous tracking error, its filtered derivative, the output
     d_prev: float = 0.0
     v: float = 0.0
+    notch: tuple | None = None  # the notches' state (notch.filtered); None: at rest on the next strain
 
 
 def sign(x: float) -> float:
@@ -174,7 +178,15 @@ def ramp_target(p: LawParams, st: LawState, m: Measurement) -> float:
 
 
 def law_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, float, LawState]:
-    """One control update: (u, s, next state)."""
+    """One control update: (u, s, next state); with notches every law is given the filtered strain."""
+    if p.notch:
+        eps, state = filtered(p.notch, st.notch, m.eps)
+        u, s, new = _law_update(p, st, replace(m, eps=eps))
+        return u, s, replace(new, notch=state)
+    return _law_update(p, st, m)
+
+
+def _law_update(p: LawParams, st: LawState, m: Measurement) -> tuple[float, float, LawState]:
     if p.law in BASELINE_LAWS:
         return baseline_update(p, st, m)
     if p.law == "paper":
