@@ -258,7 +258,8 @@ def document(summary: dict, out: Path) -> Doc:
               f"by `hemsmc tune` on the base reference, robust to the loop's gain ±30 %). Settled tracking "
               f"error in % of the reference's range, **rms / max**; a loop that did not hold is flagged. "
               f"The full report: [{comp['dir']}/summary.md]({comp['dir']}/summary.md); a lab's bar, a PI at "
-              f"20 kHz with sensor noise and a stage resonance, is `configs/compare_case1.toml`.")
+              f"20 kHz, on an unloaded stack and a loaded stage, against every law held and ramped "
+              f"(`dac.shape`), is `configs/compare_case1.toml`.")
         for title, header, rows in comp["tables"]:
             doc.p(f"*{title}*")
             doc.table(header, rows)
