@@ -10,7 +10,8 @@
 4. Against the baselines (CompareStep): a short `hemsmc compare` (the command
    line's default: configs/compare_short.toml on fast12_case1, the discrete SMC,
    a tuned PI, the inverse alone and the inverse under a tuned PI, on four
-   references) into compare/, its table quoted in the report.
+   references) into compare/, its table quoted in the report. Without dask (the [sweep] extra) it is
+   skipped, in one line that says so.
 
 Every run writes its own directory (log.csv, metrics.json, figures); a run asked
 for twice (the floor at the config's m is the first case's discrete run) is
@@ -165,7 +166,11 @@ def _experiment(summary, case_configs, out, engine, variants, overrides, report,
                f"{row['floor']:.3g} (x{row['ratio_to_floor']:.2f})")
 
     if compare is not None:
-        summary["compare"] = _compare(compare, overrides, out / "compare", report)
+        from .sweep.run import has_dask
+        if has_dask():
+            summary["compare"] = _compare(compare, overrides, out / "compare", report)
+        else:
+            report("== comparison skipped: it runs on dask, the [sweep] extra: pip install 'hemsmc[sweep]'")
 
     with phase("overview figures and report"):
         summary["overview"] = overview.draw(summary, out)
@@ -239,8 +244,6 @@ def _check_inputs(case_configs: dict[str, Path], out: Path, variants: list[Floor
         from .sweep import compare as CP
         if compare.workers < 1:
             raise ConfigError(f"experiment --workers {compare.workers}: must be >= 1")
-        from .sweep.run import require_dask
-        require_dask()
         CP.load(compare.spec, C.to_dict(load(compare.base, overrides)))
 
 

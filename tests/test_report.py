@@ -12,7 +12,7 @@ import pytest
 matplotlib.use("Agg")
 
 from hemsmc.host.engines import ReferenceEngine  # noqa: E402
-from hemsmc.host.experiment import CompareStep, run_experiment  # noqa: E402
+from hemsmc.host.experiment import CompareStep, FloorVariant, run_experiment  # noqa: E402
 from hemsmc.host.sweep.run import read_results  # noqa: E402
 from hemsmc.host.log import read_log, read_metrics  # noqa: E402
 from hemsmc.host.plots import FIGURES, figures  # noqa: E402
@@ -248,6 +248,24 @@ def test_an_interrupted_experiment_names_its_partial_log_and_the_runs_done(tmp_p
     assert notes == [f"partial log: {out / 'case1_sampled_law21' / 'log.csv'} (100 of 1100 rows)",
                      f"no report written; runs finished in {out}: case1_paper"]
     assert not (out / "summary.md").exists()
+
+
+def test_the_experiment_without_dask_runs_the_paper_part_and_says_the_comparison_needs_the_sweep_extra(
+        tmp_path, monkeypatch):
+    for name in ("dask", "dask.distributed", "distributed"):
+        monkeypatch.setitem(sys.modules, name, None)        # import raises ImportError, as when not installed
+    out = tmp_path / "exp"
+    spec = tmp_path / "compare_spec.toml"
+    spec.write_text(COMPARE_SPEC)
+    events = []
+    summary = run_experiment({"case1": CASE1}, out, ReferenceEngine(), overrides=SHORT, report=events.append,
+                             floor=[FloorVariant("m = 6", "floor_m6", dict(dac=dict(bits=6)))],
+                             compare=CompareStep(ROOT / "configs" / "sampled_case1.toml", spec, workers=1))
+    skipped = [e for e in events if "comparison" in e]
+    assert skipped == ["== comparison skipped: it runs on dask, the [sweep] extra: pip install 'hemsmc[sweep]'"]
+    assert "compare" not in summary and not (out / "compare").exists()
+    assert {"case1_paper", "case1_sampled_law21", "case1_sampled_discrete", "floor_m6"} <= set(summary["runs"])
+    assert (out / "summary.md").exists() and (out / "results.md").exists()
 
 
 def _marked(line) -> bool:

@@ -131,12 +131,22 @@ class ResultsWriter:
         self.file.close()
 
 
-def require_dask() -> None:
-    """ConfigError in one line when dask is not installed."""
+DASK_MISSING = "sweeps and comparisons run on dask, the [sweep] extra: pip install 'hemsmc[sweep]'"
+
+
+def has_dask() -> bool:
+    """Whether dask.distributed imports."""
     try:
         import dask.distributed  # noqa: F401
     except ImportError:
-        raise ConfigError("sweeps and comparisons run on dask, the [sweep] extra: pip install 'hemsmc[sweep]'") from None
+        return False
+    return True
+
+
+def require_dask() -> None:
+    """ConfigError in one line when dask is not installed."""
+    if not has_dask():
+        raise ConfigError(DASK_MISSING)
 
 
 def _client(scheduler: str | None, workers: int | None):
