@@ -17,6 +17,7 @@ from hemsmc.host.sweep.run import read_results  # noqa: E402
 from hemsmc.host.log import read_log, read_metrics  # noqa: E402
 from hemsmc.host.plots import FIGURES, figures  # noqa: E402
 from hemsmc.host.report import overview, readme  # noqa: E402
+from hemsmc.host.report.text import run_title  # noqa: E402
 from hemsmc.host.run import run_to_dir  # noqa: E402
 from helpers import CASE1, CASE2, ROOT, load  # noqa: E402
 
@@ -168,6 +169,21 @@ def test_every_figure_title_names_the_run(experiment):
                                              "1 kHz, 10 kHz, 25 kHz control", "e_max"))
     for ax in overview.calibration_figure(summary).axes[:1]:
         assert all(w in ax.get_title() for w in ("paper scheme", "law (21)", "m = 8", "1 kHz control", "e_max"))
+
+
+def test_a_title_names_only_what_the_run_recorded(tmp_path):
+    """A stream run with no settled row (a dead sensor, say) records no tracking metrics: no law, m or
+    e_max. Its titles leave those out and take the rate the target acknowledged, never "None" or "?"."""
+    run_to_dir(load(CASE1, *SHORT), ReferenceEngine(), tmp_path, "sampled", figures=False, case="case1")
+    m = read_metrics(tmp_path / "metrics.json")
+    bare = dict(case="sampled_case1", real="float", core_n_Fc=m["core_n_Fc"], core_n_EI=m["core_n_EI"],
+                engine="stream-qemu", scheme="sampled", reference="stream", rate_hz=1000.0)
+    for name, fig in figures(read_log(tmp_path / "log.csv"), bare):
+        title = _suptitle(fig)
+        assert "None" not in title and "?" not in title, (name, title)
+        assert title.startswith("sampled_case1 · sampled scheme · 1 kHz control\nstream-qemu (float core, "), title
+        plt.close(fig)
+    assert run_title(dict(scheme="sampled")) == "sampled scheme"
 
 
 def _points_under_legends(fig) -> int:

@@ -11,14 +11,17 @@ def percent(x: float | None, digits: int = 2) -> str:
 
 
 def law_label(law: str | None) -> str:
+    """'discrete' -> 'discrete law'; nothing for a run that recorded no law."""
+    if not law:
+        return ""
     return {"paper": "law (21)", "discrete": "discrete law", "pi": "PI(D)", "feedforward": "inverse feedforward",
-            "pi_feedforward": "inverse feedforward + PI(D)"}.get(law or "", f"law {law}")
+            "pi_feedforward": "inverse feedforward + PI(D)"}.get(law, f"law {law}")
 
 
 def rate_label(hz: float | None) -> str:
     """Control rate: 1000 -> '1 kHz', 500 -> '500 Hz'."""
     if hz is None:
-        return "? Hz"
+        return "n/a"
     return f"{hz / 1000:.4g} kHz" if hz >= 1000 else f"{hz:.4g} Hz"
 
 
@@ -45,18 +48,28 @@ def plant_label(m: dict) -> str:
     return f"plant {m['plant']} ≠ model"
 
 
+def _run_parts(m: dict) -> tuple[str, list[str]]:
+    """The case and [scheme, law, m, control rate] of a run, each only as far as the run recorded it (a
+    stream run without a settled row has no tracking metrics: its rate is the one the target took)."""
+    rate = m.get("control_rate_hz", m.get("rate_hz"))
+    return case_label(m.get("case")), [
+        f"{m['scheme']} scheme" if m.get("scheme") else "", law_label(m.get("law")),
+        f"m = {m['dac_bits']}" if m.get("dac_bits") is not None else "",
+        f"{rate_label(rate)} control" if rate else ""]
+
+
 def run_title(m: dict) -> str:
-    """Figure title of a run: case, scheme, law, m, control rate, e_max, and who computed it."""
+    """Figure title of a run: case, scheme, law, m, control rate, e_max, and who computed it; a part the
+    run did not record is left out."""
     if not m:
         return ""
-    parts = [case_label(m.get("case")), f"{m.get('scheme', '?')} scheme", law_label(m.get("law")),
-             f"m = {m.get('dac_bits', '?')}", f"{rate_label(m.get('control_rate_hz'))} control"]
+    case, parts = _run_parts(m)
+    parts = [case, *parts]
     if m.get("e_max") is not None:
         parts.append(f"e_max {m['e_max']:.5g}")
-    who = m.get("engine", "?") + (f" ({core_label(m)})" if core_label(m) else "")
-    if plant_label(m):
-        who += f" · {plant_label(m)}"
-    return " · ".join(p for p in parts if p) + "\n" + who
+    who = " · ".join(p for p in (m.get("engine", "") + (f" ({core_label(m)})" if core_label(m) else ""),
+                                 plant_label(m)) if p)
+    return " · ".join(p for p in parts if p) + ("\n" + who if who else "")
 
 
 def ratio_text(ratio: float) -> str:
@@ -85,10 +98,8 @@ def range_error_text(m: dict) -> str:
 
 def run_line(m: dict) -> str:
     """One line of a finished run for the terminal."""
-    head = " · ".join(p for p in (case_label(m.get("case")), m.get("engine"), f"{m.get('scheme')} scheme",
-                                  law_label(m.get("law")), f"m = {m.get('dac_bits')}",
-                                  f"{rate_label(m.get('control_rate_hz'))} control", core_label(m),
-                                  plant_label(m)) if p)
+    case, parts = _run_parts(m)
+    head = " · ".join(p for p in (case, m.get("engine"), *parts, core_label(m), plant_label(m)) if p)
     return (f"{head}: max rel err settled {percent(m['max_rel_err_settled'])}, rms {percent(m['rms_rel_err'])}, "
             f"{range_error_text(m)}"
             f"max|e| settled {m['max_abs_inv_err_settled']:.3g} ({bound_text(m)}), "
