@@ -9,6 +9,7 @@ so the line is reused by the next phase; on a pipe or a file each phase is one p
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
 import sys
 import time
@@ -35,9 +36,26 @@ def _size(stream) -> dict:
     return dict(ncols=80, nrows=24)
 
 
+_QUIET = contextvars.ContextVar("hemsmc_phases_quiet", default=False)
+
+
+@contextlib.contextmanager
+def quiet():
+    """Phases inside say nothing: a step repeated for every sample of a sweep, whose own lines count the
+    samples."""
+    token = _QUIET.set(True)
+    try:
+        yield
+    finally:
+        _QUIET.reset(token)
+
+
 @contextlib.contextmanager
 def phase(label: str, stream=None):
-    """Say `label` while the block runs."""
+    """Say `label` while the block runs (nothing inside quiet())."""
+    if _QUIET.get():
+        yield
+        return
     stream = stream or sys.stderr
     if not _interactive(stream):
         print(f"{label} ...", file=stream, flush=True)

@@ -283,6 +283,17 @@ def test_external_scheduler_survives_a_killed_worker(tmp_path, cluster):
     assert all(r["status"] == "ok" for r in rows)
 
 
+def test_a_sample_does_not_print_its_build_line(tmp_path, capfd):
+    """Each sample builds its core (said by the sweep's own lines): the engine's build line, once a
+    sample on every worker, was 199 lines of a 200-sample sweep."""
+    require_tool("cc")
+    spec = S.from_dict(tomllib.loads(SPEC.format(samples=3)), base_raw())
+    rows = [run_sample(base_raw(), spec, i, str(tmp_path / "cache")) for i in range(3)]
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    out, err = capfd.readouterr()
+    assert "build" not in out + err
+
+
 def test_an_invalid_combination_is_a_failed_row_not_an_error():
     spec = S.from_dict(tomllib.loads(SPEC.format(samples=4).replace("high = 0.05", "high = 20.0", 1)), base_raw())
     bad = [run_sample(base_raw(), spec, i) for i in range(4)

@@ -73,18 +73,21 @@ def execute(cfg, spec: Spec, cache: Path | None, plant=None) -> tuple[dict, dict
 
 def native_metrics(cfg, scheme: str, cache: Path | None, plant=None) -> tuple[dict, dict]:
     """Metrics and cost of one native run of cfg, its build directory removed afterwards (the objects
-    stay cached)."""
+    stay cached). Built here, so the engine finds the build in the cache: its build line, once a sample
+    (and a tune's run), is not printed."""
     from hemsmc.codegen.tables import choose_core_tables
     from hemsmc.host.build import build
     from hemsmc.host.engines import NativeEngine, plant_of
     from hemsmc.host.log import compute_metrics
+    from hemsmc.host.progress import quiet
     t0 = time.perf_counter()
     tables = choose_core_tables(cfg)
     t1 = time.perf_counter()
     b = build(cfg, "sim", cache, tables=tables, plant=plant_of(cfg, plant) if plant else None)
     t2 = time.perf_counter()
     try:
-        stats, log = NativeEngine(cache, plant).columns(cfg, scheme)
+        with quiet():
+            stats, log = NativeEngine(cache, plant).columns(cfg, scheme)
     finally:
         shutil.rmtree(b.directory, ignore_errors=True)
     t3 = time.perf_counter()
