@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .log import read_log, read_metrics  # noqa: E402
-from .report.text import ratio_text, run_title  # noqa: E402
+from .report.text import bound_applies, ratio_text, run_title  # noqa: E402
 
 FIGURES = ("fig1_strain.png", "fig2_hysteresis.png", "fig3_inversion_error.png",
            "fig4_field.png", "fig5_surface.png")
@@ -103,7 +103,7 @@ def figures(log: dict[str, np.ndarray], metrics: dict) -> list[tuple[str, plt.Fi
     fig = _figure(title, figsize=(9, 4))
     ax = fig.subplots()
     ax.plot(t, log["inv_err"] * 1e6, lw=0.8, label="inversion error e")
-    if metrics.get("e_max") is not None and metrics.get("b"):
+    if metrics.get("e_max") is not None and metrics.get("b") and bound_applies(metrics):
         bound = metrics["e_max"] / metrics["b"] * 1e6
         ratio = metrics.get("inv_err_bound_ratio")
         state = "" if ratio is None else (f"\nsettled max = {ratio_text(ratio)}× bound" +

@@ -17,7 +17,7 @@ from hemsmc.host.sweep.run import read_results  # noqa: E402
 from hemsmc.host.log import read_log, read_metrics  # noqa: E402
 from hemsmc.host.plots import FIGURES, figures  # noqa: E402
 from hemsmc.host.report import overview, readme  # noqa: E402
-from hemsmc.host.report.text import run_title  # noqa: E402
+from hemsmc.host.report.text import bound_text, run_title  # noqa: E402
 from hemsmc.host.run import run_to_dir  # noqa: E402
 from helpers import CASE1, CASE2, ROOT, load  # noqa: E402
 
@@ -184,6 +184,26 @@ def test_a_title_names_only_what_the_run_recorded(tmp_path):
         assert title.startswith("sampled_case1 · sampled scheme · 1 kHz control\nstream-qemu (float core, "), title
         plt.close(fig)
     assert run_title(dict(scheme="sampled")) == "sampled scheme"
+
+
+@pytest.mark.parametrize("law", ["pi", "feedforward", "pi_feedforward"])
+def test_a_baseline_run_reports_no_sliding_mode_bound(tmp_path, capsys, law):
+    """|b·e| <= e_max is what the sliding-mode laws assume: a baseline's run line, figures and report
+    say nothing of it (a PI run read "bound EXCEEDED")."""
+    from hemsmc.host import cli
+    out = tmp_path / law
+    status = cli.main(["simulate", "--config", str(ROOT / "configs" / "sampled_case1.toml"), "--scheme", "sampled",
+                       "--set", f"controller.law={law}", "--set", "controller.ki=300", "--set", SHORT[0],
+                       "--out", str(out), "--no-figures"])
+    line = capsys.readouterr().out.splitlines()[0]
+    assert status == 0 and "max|e| settled" in line and "e_max" not in line and "bound" not in line, line
+    m = read_metrics(out / "metrics.json")
+    assert m["law"] == law and m["inv_err_bound_ratio"] is not None   # the number stays in metrics.json
+    fig = dict(figures(read_log(out / "log.csv"), m))["fig3_inversion_error.png"]
+    labels = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    assert "inversion error e" in labels and not [t for t in labels if "e_max" in t or "bound" in t], labels
+    plt.close("all")
+    assert bound_text(m) == "" and bound_text(dict(m, law="discrete")).startswith("b·max|e| = ")
 
 
 def _points_under_legends(fig) -> int:

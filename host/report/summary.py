@@ -274,7 +274,7 @@ def document(summary: dict, out: Path) -> Doc:
     for name, r in runs.items():
         doc.h(3, name, name)
         also = [f["label"] for f in floor if f["run"] == name]
-        text = run_title(r).replace("\n", " · ") + f". {bound_text(r)}."
+        text = run_title(r).replace("\n", " · ") + "." + (f" {bound_text(r)}." if bound_text(r) else "")
         if also:
             text += f" Also the floor study's row {', '.join(also)}."
         doc.p(text + f" Files beside the report: [log.csv]({name}/log.csv), [metrics.json]({name}/metrics.json).")

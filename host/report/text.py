@@ -4,6 +4,8 @@ One place for the wording, so a figure, a terminal line and the summary say the 
 """
 from __future__ import annotations
 
+from hemsmc.codegen.science.control import BASELINE_LAWS
+
 
 def percent(x: float | None, digits: int = 2) -> str:
     """A ratio as a percentage: 1.195 -> '119.50 %'."""
@@ -77,8 +79,16 @@ def ratio_text(ratio: float) -> str:
     return f"{ratio:.2f}" if abs(ratio - 1.0) >= 0.005 or ratio == 1.0 else f"{ratio:.4f}"
 
 
+def bound_applies(m: dict) -> bool:
+    """Whether the run's law assumes |b·e| <= e_max: the sliding-mode laws do, a baseline (PI, the
+    inverse as feedforward, both) does not."""
+    return m.get("law") not in BASELINE_LAWS
+
+
 def bound_text(m: dict) -> str:
-    """The inversion-error bound in words: held, or by how much it is exceeded."""
+    """The inversion-error bound in words: held, or by how much it is exceeded; nothing for a baseline."""
+    if not bound_applies(m):
+        return ""
     ratio = m.get("inv_err_bound_ratio")
     if ratio is None:
         return "bound held" if m.get("e_max_bound_held") else "bound NOT held"
@@ -100,9 +110,10 @@ def run_line(m: dict) -> str:
     """One line of a finished run for the terminal."""
     case, parts = _run_parts(m)
     head = " · ".join(p for p in (case, m.get("engine"), *parts, core_label(m), plant_label(m)) if p)
+    bound = f" ({bound_text(m)})" if bound_text(m) else ""
     return (f"{head}: max rel err settled {percent(m['max_rel_err_settled'])}, rms {percent(m['rms_rel_err'])}, "
             f"{range_error_text(m)}"
-            f"max|e| settled {m['max_abs_inv_err_settled']:.3g} ({bound_text(m)}), "
+            f"max|e| settled {m['max_abs_inv_err_settled']:.3g}{bound}, "
             f"{m.get('control_updates')} updates in {m['wall_s']:.2f} s")
 
 
