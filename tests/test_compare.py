@@ -1,5 +1,7 @@
 """hemsmc compare: the spec's combinations on the sweep machinery, the table first with unstable loops
 flagged, rows equal to serial runs, resume, bad specs in one line."""
+import json
+
 import pytest
 
 from hemsmc.codegen import config as C
@@ -75,6 +77,62 @@ def test_a_comparison_flags_what_did_not_hold(tmp_path, monkeypatch):
     assert repr(serial["rms_range_err_settled"]) == r["rms_range_err_settled"]
     # a rerun on the same DIR runs nothing again
     assert CP.run_compare(BASE, SMALL, spec_path, out, workers=1)["ran"] == 0
+
+
+class _Now:
+    """A dask client that runs what it is given at once, in this process."""
+
+    def submit(self, fn, *args, pure=True, **kw):
+        result = fn(*args, **kw)
+        return type("Done", (), {"result": lambda self: result})()
+
+    def close(self):
+        pass
+
+
+def test_ctrl_c_says_which_tunes_and_runs_are_kept(tmp_path, monkeypatch, capsys):
+    """Ctrl-C in the tunes (the second of four) and in the runs: the one line counts the finished tunes
+    (a rerun reuses them) and the rows of results.csv."""
+    from hemsmc.host import cli
+    from hemsmc.host.sweep import run as R
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(SPEC.replace('[rates."1 kHz"]', '[rates."1 kHz"]\n[rates."2 kHz"]\n"simulation.h" = 5e-5')
+                         .replace('[laws.pi]\n"controller.law" = "pi"\n"controller.ki" = 300.0',
+                                  '[laws.pi]\n"controller.law" = "pi"') + '\n[compare]\ntune = ["pi"]\n')
+    monkeypatch.setattr(R, "_client", lambda scheduler, workers: (_Now(), None, "none"))
+    tunes = []
+
+    def tune(cfg, law, out, cache=None, log=None, plant=None):           # a tune's report, as hemsmc tune's
+        if len(tunes) == stop_after:
+            raise KeyboardInterrupt
+        out.mkdir(parents=True)
+        report = dict(law=law, base_config_hash=cfg.hash(), found=True, kp=0.0, ki=300.0,
+                      rms_range_err_settled=1e-3)
+        (out / "tune_report.json").write_text(json.dumps(report))
+        tunes.append(out)
+        return report
+    monkeypatch.setattr("hemsmc.host.tune.tune", tune)
+    argv = ["compare", "--config", str(BASE), *[a for s in SMALL for a in ("--set", s)], "--spec", str(spec_path),
+            "--out", str(tmp_path / "out")]
+    stop_after = 1
+    assert cli.main(argv) == 130
+    out = tmp_path / "out"
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"hemsmc: interrupted; kept: 1 of 4 tunes in {out / 'tune'}, 0 of 32 runs in {out / 'results.csv'}; "
+        f"the same command reuses them and runs the rest")
+
+    def stop(base_raw, spec, pending, out, *args, **kw):                  # the first run finished, then Ctrl-C
+        writer = R.ResultsWriter(out / "results.csv", R.columns(spec))
+        writer.write(dict(sample=pending[0], **spec.values(pending[0]), status="ok"))
+        writer.close()
+        raise KeyboardInterrupt
+    monkeypatch.setattr(R, "_distribute", stop)
+    stop_after = 4
+    assert cli.main(argv) == 130
+    assert len(tunes) == 4                                              # the first tune reused
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"hemsmc: interrupted; kept: 4 of 4 tunes in {out / 'tune'}, 1 of 32 runs in {out / 'results.csv'}; "
+        f"the same command reuses them and runs the rest")
 
 
 @pytest.mark.parametrize("text, words", [

@@ -39,6 +39,8 @@ from pathlib import Path
 from hemsmc.codegen import config as C
 from hemsmc.codegen.config import ConfigError
 
+from ..signals import Terminated
+
 KEYS = ("law", "reference", "rate", "plant")
 SECTIONS = {"law": "laws", "reference": "references", "rate": "rates", "plant": "plants"}
 METRICS = ("rms_range_err_settled", "max_range_err_settled", "max_rel_err_settled", "field_rms", "code_activity",
@@ -165,13 +167,23 @@ def tune_cell(raw: dict, law: str, out: str, cache: str | None = None, plant_raw
     from hemsmc.host.tune import tune
     cfg = C.from_dict(raw)
     plant = PlantSpec(C.from_dict(plant_raw), "plant") if plant_raw is not None else None
-    report_path = Path(out) / "tune_report.json"
-    if report_path.exists():
-        old = json.loads(report_path.read_text())
-        if old.get("base_config_hash") == cfg.hash() and \
-                old.get("plant_config_hash") == (plant.config.hash() if plant else None):
-            return old
+    old = finished_tune(out, raw, plant_raw)
+    if old is not None:
+        return old
     return tune(cfg, law, Path(out), cache=Path(cache) if cache else None, log=lambda s: None, plant=plant)
+
+
+def finished_tune(out, raw: dict, plant_raw: dict | None = None) -> dict | None:
+    """The report of a tune in `out` of the same config (and plant config), which a rerun reuses; None
+    for none (a tune cut short writes none)."""
+    report_path = Path(out) / "tune_report.json"
+    if not report_path.exists():
+        return None
+    old = json.loads(report_path.read_text())
+    if old.get("base_config_hash") == C.from_dict(raw).hash() and \
+            old.get("plant_config_hash") == (C.from_dict(plant_raw).hash() if plant_raw is not None else None):
+        return old
+    return None
 
 
 def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=None, force=False,
@@ -190,16 +202,22 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
     from hemsmc.host.inputs import check_out_dir
     check_out_dir(out)
     client, cluster, dashboard = R._client(scheduler, workers)
+    cells = [(rate, plant, law) for rate in spec.rates for plant in spec.plants for law in spec.tune]
+    first = spec                                    # before the tuned gains: the tunes' own configs
+
+    def tune_args(rate, plant, law):
+        """A tune's config, directory and plant config."""
+        return (first.raw_of(base_raw, law, None, rate, plant), str(out / "tune" / slug(f"{rate}-{plant}-{law}")),
+                first.raw_of(plant_raw, law, None, rate, plant) if plant_raw else None)
     try:
-        cells = [(rate, plant, law) for rate in spec.rates for plant in spec.plants for law in spec.tune]
         tuned = {}
         if cells:
             print(f"compare: {len(cells)} tune(s) first (rate x plant x tuned law) -> {out / 'tune'}", file=stream)
-            futures = [client.submit(tune_cell, spec.raw_of(base_raw, law, None, rate, plant),
-                                     C.from_dict(spec.raw_of(base_raw, law, None, rate, plant)).controller.law,
-                                     str(out / "tune" / slug(f"{rate}-{plant}-{law}")), pure=False,
-                                     plant_raw=spec.raw_of(plant_raw, law, None, rate, plant) if plant_raw else None)
-                       for rate, plant, law in cells]
+            futures = []
+            for cell in cells:
+                raw, tune_dir, cell_plant = tune_args(*cell)
+                futures.append(client.submit(tune_cell, raw, C.from_dict(raw).controller.law, tune_dir, pure=False,
+                                             plant_raw=cell_plant))
             for (rate, plant, law), fut in zip(cells, futures):
                 rep = fut.result()
                 if not rep["found"]:
@@ -222,6 +240,12 @@ def run_compare(base_path, overrides, spec_path, out, scheduler=None, workers=No
                           given=(client, dashboard), plant_raw=plant_raw)
         else:
             lay_out()
+    except (KeyboardInterrupt, Terminated) as exc:
+        tunes = sum(finished_tune(d, raw, p) is not None for raw, d, p in (tune_args(*c) for c in cells))
+        runs = len(R.read_results(out / "results.csv")) if (out / "results.csv").exists() else 0
+        exc.add_note(f"kept: {tunes} of {len(cells)} tunes in {out / 'tune'}, {runs} of {first.samples} runs in "
+                     f"{out / 'results.csv'}; the same command reuses them and runs the rest")
+        raise
     finally:
         client.close()
         if cluster is not None:
