@@ -82,11 +82,11 @@ def _add_run_args(p: argparse.ArgumentParser, hil: bool = False) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
 
 
-def _add_out(p: argparse.ArgumentParser, help: str = "output directory") -> None:
+def _add_out(p: argparse.ArgumentParser, help: str = "output directory", force_also: str = "") -> None:
     """--out DIR and --force, of every command that writes a run directory (host/outdir.py)."""
     p.add_argument("--out", required=True, help=help)
     p.add_argument("--force", action="store_true",
-                   help="write into an --out holding another run's outputs, removing those first")
+                   help="write into an --out holding another run's outputs, removing those first" + force_also)
 
 
 # what does not change a run's outputs (or is in the config hash): the same run on another port is the same run
@@ -94,15 +94,17 @@ _NOT_IDENTITY = ("out", "force", "no_figures", "no_html", "func", "command", "co
                  "plant_set")
 
 
-def _claim(args, config_hash, resume: bool = False, own: tuple = (), identity: dict | None = None):
-    """The --out of this command, claimed for this run (host/outdir.py): refused when it holds another's."""
+def _claim(args, config_hash, resume: bool = False, own: tuple = (), identity: dict | None = None,
+           measured: tuple = ()):
+    """The --out of this command, claimed for this run (host/outdir.py): refused when it holds another's,
+    or `measured` data (without --force)."""
     from .outdir import claim
     if identity is None:
         identity = {k: v for k, v in vars(args).items() if k not in _NOT_IDENTITY}
         identity["config_hash"] = config_hash
         if getattr(args, "plant", None) is not None:
             identity["plant_config_hash"] = config_mod.load(args.plant, args.plant_set).hash()
-    return claim(Path(args.out), args.command, identity, args.force, resume, own)
+    return claim(Path(args.out), args.command, identity, args.force, resume, own, measured)
 
 
 def _run_engine(args, engine, scheme=None) -> dict:
@@ -240,6 +242,10 @@ def cmd_stream(args) -> int:
     return 1 if faults else 0
 
 
+# what identify measures (on a real stage with --port): replaced only with --force
+MEASURED = ("loops.csv", "excite")
+
+
 def cmd_identify(args) -> int:
     from .fit import FitInputError
     from .identify import identify, load_excitation
@@ -248,7 +254,7 @@ def cmd_identify(args) -> int:
     cfg = _load(args)
     plant = _plant(args, cfg)
     excitation = load_excitation(Path(args.excitation) if args.excitation else None)
-    with _claim(args, cfg.hash()) as claim:
+    with _claim(args, cfg.hash(), measured=MEASURED) as claim:
         try:
             summary = identify(cfg, Path(args.out), mode, args.port, excitation, args.fit, args.verify,
                                plant=plant, nodes=args.nodes, wrap=_fault_wrapper(args),
@@ -491,7 +497,7 @@ def _add_identify_parser(sub) -> None:
     p = sub.add_parser("identify", help="excite the actuator open loop through the firmware, record its loops, "
                                         "fit -> loops.csv, fitted.toml, fit_report.json (--verify: both closed loops)")
     _add_config(p)
-    _add_out(p)
+    _add_out(p, force_also="; also replace measured data (loops.csv, excite/)")
     _add_link(p, "build the MCU image (its virtual actuator the plant) and run it on QEMU")
     _add_plant(p)
     p.add_argument("--excitation", metavar="SPEC.toml", help="[excitation] frequencies, cycles, decay, center, "

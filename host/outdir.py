@@ -12,6 +12,8 @@ the options that change the outputs) and the files (or run subdirectories) that 
   names hemsmc writes when there is none): refused, one line and exit status 2, unless ``--force``,
   which first removes exactly the files the manifest lists (without one: the files of those names),
   and nothing else.
+* Measured data (``identify``'s loops.csv and the excitation's record excite/, which may come from a real
+  stage): never replaced without ``--force``, not even by the same run; refused in one line naming them.
 
 What the command wrote is what changed in the directory while it ran; the manifest records it when the
 command ends, also when it ends early (a partial log), and :meth:`Claim.wrote_line` names it.
@@ -140,15 +142,20 @@ class Claim:
 
 
 def check(out: Path, command: str, identity: dict, force: bool, resume: bool = False,
-          own: tuple = (), what: str = "--out") -> Claim:
+          own: tuple = (), what: str = "--out", measured: tuple = ()) -> Claim:
     """Refuse (OutputDirRefused) or make room for this run in out; returns its Claim. Nothing is
     removed unless the run is the same one or `force`. `resume`: the same run's files stay (and, in a
-    directory without a manifest, files of the names `own` are taken for this command's)."""
+    directory without a manifest, files of the names `own` are taken for this command's). `measured`:
+    names of measured data the run writes, which no run replaces without `force`."""
     out = Path(out)
     identity = json.loads(json.dumps(identity))
     check_out_dir(out, what)
     if not out.is_dir():
         return Claim(out, command, identity)
+    held = [n + ("/" if (out / n).is_dir() else "") for n in measured if (out / n).exists()]
+    if held and not force:
+        raise OutputDirRefused(f"{what} {out}: holds measured data ({_names(held)}) that this run would replace; "
+                               f"use another {what}, or --force to replace it")
     manifest = _read_manifest(out)
     if manifest is not None:
         same = manifest.get("command") == command and manifest.get("identity") == identity
@@ -199,9 +206,9 @@ def _names(names: list[str], most: int = 4) -> str:
 
 @contextlib.contextmanager
 def claim(out: Path, command: str, identity: dict, force: bool = False, resume: bool = False,
-          own: tuple = ()):
+          own: tuple = (), measured: tuple = ()):
     """check(), then the command's block; the manifest is written when the block ends (also early)."""
-    c = check(out, command, identity, force, resume, own)
+    c = check(out, command, identity, force, resume, own, measured=measured)
     try:
         yield c
     finally:

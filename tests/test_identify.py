@@ -122,6 +122,22 @@ def test_an_unknown_mechanism_is_one_line_and_nothing_is_written(tmp_path, capsy
     assert not out.exists()
 
 
+@pytest.mark.parametrize("measured", ["loops.csv", "excite"])
+def test_measured_loops_are_never_replaced_without_force(measured, tmp_path, capsys):
+    """Loops measured on a stage (--port) are not remade at will: a rerun into their DIR, even the same
+    one, is refused in one line naming them and --force, before anything runs."""
+    out = tmp_path / "out"
+    path = out / ("loops.csv" if measured == "loops.csv" else "excite/log.csv")
+    path.parent.mkdir(parents=True)
+    path.write_text("t,E,eps\n0.001,0.0,3.0e-4\n")
+    status = cli.main(["identify", "--config", str(SAMPLED12), "--native-pty", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    name = "loops.csv" if measured == "loops.csv" else "excite/"
+    assert status == 2 and len(err) == 1, err
+    assert f"holds measured data ({name})" in err[0] and "--force to replace it" in err[0], err
+    assert path.read_text() == "t,E,eps\n0.001,0.0,3.0e-4\n" and [p.name for p in out.iterdir()] == [measured]
+
+
 @pytest.mark.alone
 @pytest.mark.parametrize("mode", ["native-pty", "qemu"])
 def test_the_target_plays_the_excitation_open_loop(mode, build_cache, tmp_path):

@@ -106,6 +106,28 @@ def test_experiment_of_other_bits_is_refused_and_force_removes_its_run_directori
     assert _names(d) == ["user.txt"]
 
 
+def test_the_same_run_replaces_its_outputs_but_measured_data_only_with_force(tmp_path):
+    d = tmp_path / "id"
+    ident = {"config_hash": "abc"}
+    c = outdir.check(d, "identify", ident, force=False, measured=cli.MEASURED)
+    d.mkdir()
+    (d / "loops.csv").write_text("t,E,eps\n")
+    (d / "fitted.toml").write_text("[dac]\n")
+    c.close()
+    with pytest.raises(outdir.OutputDirRefused, match=r"^--out \S+: holds measured data \(loops.csv\) that this run "
+                                                      r"would replace; use another --out, or --force to replace it$"):
+        outdir.check(d, "identify", ident, force=False, measured=cli.MEASURED)
+    assert _names(d) == [".hemsmc-outputs.json", "fitted.toml", "loops.csv"]
+    outdir.check(d, "identify", ident, force=True, measured=cli.MEASURED)
+    assert _names(d) == []
+    # without measured data the same run replaces its files, as every command does
+    c = outdir.check(d, "identify", ident, force=False, measured=cli.MEASURED)
+    (d / "fitted.toml").write_text("[dac]\n")
+    c.close()
+    outdir.check(d, "identify", ident, force=False, measured=cli.MEASURED)
+    assert _names(d) == []
+
+
 def test_sweep_resume_keeps_its_rows(tmp_path):
     d = tmp_path / "s"
     c = outdir.check(d, "sweep", {}, force=False, resume=True)
