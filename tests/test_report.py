@@ -12,11 +12,12 @@ import pytest
 matplotlib.use("Agg")
 
 from hemsmc.host.engines import ReferenceEngine  # noqa: E402
-from hemsmc.host.experiment import CompareStep, run_experiment  # noqa: E402
+from hemsmc.host.experiment import CompareStep, FloorVariant, run_experiment  # noqa: E402
 from hemsmc.host.sweep.run import read_results  # noqa: E402
 from hemsmc.host.log import read_log, read_metrics  # noqa: E402
 from hemsmc.host.plots import FIGURES, figures  # noqa: E402
 from hemsmc.host.report import overview, readme  # noqa: E402
+from hemsmc.host.report.text import bound_text, run_title  # noqa: E402
 from hemsmc.host.run import run_to_dir  # noqa: E402
 from helpers import CASE1, CASE2, ROOT, load  # noqa: E402
 
@@ -170,6 +171,41 @@ def test_every_figure_title_names_the_run(experiment):
         assert all(w in ax.get_title() for w in ("paper scheme", "law (21)", "m = 8", "1 kHz control", "e_max"))
 
 
+def test_a_title_names_only_what_the_run_recorded(tmp_path):
+    """A stream run with no settled row (a dead sensor, say) records no tracking metrics: no law, m or
+    e_max. Its titles leave those out and take the rate the target acknowledged, never "None" or "?"."""
+    run_to_dir(load(CASE1, *SHORT), ReferenceEngine(), tmp_path, "sampled", figures=False, case="case1")
+    m = read_metrics(tmp_path / "metrics.json")
+    bare = dict(case="sampled_case1", real="float", core_n_Fc=m["core_n_Fc"], core_n_EI=m["core_n_EI"],
+                engine="stream-qemu", scheme="sampled", reference="stream", rate_hz=1000.0)
+    for name, fig in figures(read_log(tmp_path / "log.csv"), bare):
+        title = _suptitle(fig)
+        assert "None" not in title and "?" not in title, (name, title)
+        assert title.startswith("sampled_case1 · sampled scheme · 1 kHz control\nstream-qemu (float core, "), title
+        plt.close(fig)
+    assert run_title(dict(scheme="sampled")) == "sampled scheme"
+
+
+@pytest.mark.parametrize("law", ["pi", "feedforward", "pi_feedforward"])
+def test_a_baseline_run_reports_no_sliding_mode_bound(tmp_path, capsys, law):
+    """|b·e| <= e_max is what the sliding-mode laws assume: a baseline's run line, figures and report
+    say nothing of it (a PI run read "bound EXCEEDED")."""
+    from hemsmc.host import cli
+    out = tmp_path / law
+    status = cli.main(["simulate", "--config", str(ROOT / "configs" / "sampled_case1.toml"), "--scheme", "sampled",
+                       "--set", f"controller.law={law}", "--set", "controller.ki=300", "--set", SHORT[0],
+                       "--out", str(out), "--no-figures"])
+    line = capsys.readouterr().out.splitlines()[0]
+    assert status == 0 and "max|e| settled" in line and "e_max" not in line and "bound" not in line, line
+    m = read_metrics(out / "metrics.json")
+    assert m["law"] == law and m["inv_err_bound_ratio"] is not None   # the number stays in metrics.json
+    fig = dict(figures(read_log(out / "log.csv"), m))["fig3_inversion_error.png"]
+    labels = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    assert "inversion error e" in labels and not [t for t in labels if "e_max" in t or "bound" in t], labels
+    plt.close("all")
+    assert bound_text(m) == "" and bound_text(dict(m, law="discrete")).startswith("b·max|e| = ")
+
+
 def _points_under_legends(fig) -> int:
     """Data points of any line of fig drawn inside any legend's box."""
     fig.canvas.draw()
@@ -248,6 +284,24 @@ def test_an_interrupted_experiment_names_its_partial_log_and_the_runs_done(tmp_p
     assert notes == [f"partial log: {out / 'case1_sampled_law21' / 'log.csv'} (100 of 1100 rows)",
                      f"no report written; runs finished in {out}: case1_paper"]
     assert not (out / "summary.md").exists()
+
+
+def test_the_experiment_without_dask_runs_the_paper_part_and_says_the_comparison_needs_the_sweep_extra(
+        tmp_path, monkeypatch):
+    for name in ("dask", "dask.distributed", "distributed"):
+        monkeypatch.setitem(sys.modules, name, None)        # import raises ImportError, as when not installed
+    out = tmp_path / "exp"
+    spec = tmp_path / "compare_spec.toml"
+    spec.write_text(COMPARE_SPEC)
+    events = []
+    summary = run_experiment({"case1": CASE1}, out, ReferenceEngine(), overrides=SHORT, report=events.append,
+                             floor=[FloorVariant("m = 6", "floor_m6", dict(dac=dict(bits=6)))],
+                             compare=CompareStep(ROOT / "configs" / "sampled_case1.toml", spec, workers=1))
+    skipped = [e for e in events if "comparison" in e]
+    assert skipped == ["== comparison skipped: it runs on dask, the [sweep] extra: pip install 'hemsmc[sweep]'"]
+    assert "compare" not in summary and not (out / "compare").exists()
+    assert {"case1_paper", "case1_sampled_law21", "case1_sampled_discrete", "floor_m6"} <= set(summary["runs"])
+    assert (out / "summary.md").exists() and (out / "results.md").exists()
 
 
 def _marked(line) -> bool:
